@@ -1,0 +1,36 @@
+# Dulf, Susca & Kovacs: FO-PI C(s) = Kp + Ki/s^alpha for the DC motor 194/(0.06025 s + 1),
+# designed at w = 3 rad/s, alpha = 0.95, k = 0.95 (Kp = 0.0016004, Ki = 0.044671), the
+# paper's second-order CRONE approximant over [0.3, 30] rad/s, split form (true integrator).
+schema_version: 1
+name: dulf_dc_motor
+description: Dulf FO-PI on the DC motor, setpoint 100 rad/s
+duration_s: 5.0
+bus:
+  interface: virtual
+  channel: hil
+timing:
+  period_s: 0.001
+  cycle_mode: synchronous
+  plant_clock: lockstep
+controller:
+  type: fopi
+  kp: 0.0016004
+  ki: 0.044671
+  alpha: 0.95
+  realisation: crone1
+  split: true
+  approx_order: 2
+  band_rad_s: [0.3, 30.0]
+limits:
+  command_mode: voltage
+  output_max: 1.0
+rig:
+  model:
+    type: dc_motor
+    gain: 194.0
+    tau_s: 0.06025
+    input_unit: normalised
+  drive:
+    limit: 1.0
+setpoint:
+  steps: [[0.0, 100.0]]

@@ -1,0 +1,1 @@
+"""Pure control maths: no I/O, no clocks. numpy and scipy only."""

@@ -1,0 +1,119 @@
+"""Rig parameters as plain frozen dataclasses: the `rig:` section of an experiment config.
+
+Defaults are the papers' rigs. Field metadata (``doc``, ``unit``, bounds) feeds validation
+and the config reference (see ``hil/schema.py`` for the keys).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class ThreeInertiaParams:
+    """Ma & Hori Table 1: motor -(gear mesh Kg, backlash +-delta)- gear -(shaft Ks)- load."""
+
+    type: Literal["three_inertia"] = "three_inertia"
+    jm: float = field(default=0.0007, metadata={"doc": "motor inertia", "unit": "kg m^2", "gt": 0})
+    jg: float = field(default=0.0034, metadata={"doc": "gear inertia", "unit": "kg m^2", "gt": 0})
+    jl: float = field(default=0.0029, metadata={"doc": "load inertia", "unit": "kg m^2", "gt": 0})
+    kg: float = field(
+        default=3000.0, metadata={"doc": "gear mesh stiffness", "unit": "Nm/rad", "gt": 0}
+    )
+    ks: float = field(
+        default=198.49, metadata={"doc": "shaft stiffness", "unit": "Nm/rad", "gt": 0}
+    )
+    backlash_deg: float = field(
+        default=0.5, metadata={"doc": "dead-zone half width delta", "unit": "deg", "ge": 0}
+    )
+    bm: float = field(
+        default=0.0, metadata={"doc": "viscous damping at the motor", "unit": "Nm s/rad", "ge": 0}
+    )
+    bg: float = field(
+        default=0.0, metadata={"doc": "viscous damping at the gear", "unit": "Nm s/rad", "ge": 0}
+    )
+    bl: float = field(
+        default=0.0, metadata={"doc": "viscous damping at the load", "unit": "Nm s/rad", "ge": 0}
+    )
+    cg: float = field(
+        default=0.0, metadata={"doc": "gear mesh damping (in contact)", "unit": "Nm s/rad", "ge": 0}
+    )
+    cs: float = field(default=0.0, metadata={"doc": "shaft damping", "unit": "Nm s/rad", "ge": 0})
+    coulomb_nm: float = field(
+        default=0.0, metadata={"doc": "Coulomb friction at the motor", "unit": "Nm", "ge": 0}
+    )
+    load_torque_nm: float = field(
+        default=0.0, metadata={"doc": "constant load torque disturbance T_l", "unit": "Nm"}
+    )
+
+
+@dataclass(frozen=True)
+class DcMotorParams:
+    """Dulf et al.: speed = k/(T s + 1) * u, u normalised (|u| <= 1) or in volts."""
+
+    type: Literal["dc_motor"] = "dc_motor"
+    gain: float = field(
+        default=194.0,
+        metadata={"doc": "steady-state speed per unit input", "unit": "rad/s per unit", "gt": 0},
+    )
+    tau_s: float = field(
+        default=0.06025, metadata={"doc": "mechanical time constant T", "unit": "s", "gt": 0}
+    )
+    input_unit: Literal["normalised", "volts"] = field(
+        default="normalised", metadata={"doc": "unit of the command"}
+    )
+    volts_per_unit: float = field(
+        default=12.0,
+        metadata={
+            "doc": "volts for a normalised input of 1 (input_unit: volts)",
+            "unit": "V",
+            "gt": 0,
+        },
+    )
+
+
+RigModel = ThreeInertiaParams | DcMotorParams
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """The drive between command and plant: saturation it always applies, optional lag."""
+
+    limit: float = field(
+        default=3.84,
+        metadata={"doc": "drive saturation |u| (Nm, or the rig's input unit)", "gt": 0},
+    )
+    lag_s: float = field(
+        default=0.0,
+        metadata={"doc": "first-order current/torque loop lag, 0 = none", "unit": "s", "ge": 0},
+    )
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The rig as the emulator plays it (also what `hil model info` describes)."""
+
+    model: RigModel = field(
+        default_factory=ThreeInertiaParams, metadata={"doc": "plant model, by `type`"}
+    )
+    drive: DriveParams = field(default_factory=DriveParams)
+    watchdog_s: float = field(
+        default=0.05,
+        metadata={
+            "doc": "no valid COMMAND for this long: input to zero, latched fault",
+            "unit": "s",
+            "gt": 0,
+        },
+    )
+    sync_timeout_s: float = field(
+        default=0.05,
+        metadata={
+            "doc": "no SYNC for this long: input to zero, latched fault",
+            "unit": "s",
+            "gt": 0,
+        },
+    )
+    heartbeat_period_s: float = field(
+        default=0.1, metadata={"doc": "HEARTBEAT period", "unit": "s", "gt": 0}
+    )
