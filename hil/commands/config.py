@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import yaml
 
-from hil.config import ExperimentConfig, config_to_dict, load_config
+from hil.config import CONFIG_DIR, ExperimentConfig, config_to_dict, load_config
 from hil.schema import reference_rows
 
+README = CONFIG_DIR.parent / "README.md"
 HELP = "validate a config and print it resolved (check), or print the config reference"
 
 
@@ -23,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     check.set_defaults(_run=run_check)
     ref = sub.add_parser("reference", help="print the config reference (Markdown table)")
+    ref.add_argument(
+        "--update-readme", action="store_true", help="rewrite the table in README.md in place"
+    )
     ref.set_defaults(_run=run_reference)
 
 
@@ -57,6 +62,20 @@ def reference_markdown() -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_reference(_args: argparse.Namespace) -> int:
-    print(reference_markdown(), end="")
+START, END = "<!-- config-reference:start -->\n", "<!-- config-reference:end -->"
+
+
+def update_readme(readme: Path = README) -> None:
+    text = readme.read_text(encoding="utf-8")
+    head, rest = text.split(START, 1)
+    _old, tail = rest.split(END, 1)
+    readme.write_text(head + START + reference_markdown() + END + tail, encoding="utf-8")
+
+
+def run_reference(args: argparse.Namespace) -> int:
+    if args.update_readme:
+        update_readme()
+        print(f"updated {README}")
+    else:
+        print(reference_markdown(), end="")
     return 0
