@@ -1,0 +1,54 @@
+"""The real-SocketCAN suite. Run by scripts/vcan_suite.sh: natively where the kernel has vcan,
+otherwise inside a VM that boots Debian's kernel with vcan0 up.
+
+Without vcan0 these tests FAIL (a vcan test that silently skips would pass CI without testing
+anything), unless HIL_ALLOW_NO_VCAN=1, where they are reported as skipped.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+VCAN = "vcan0"
+
+
+def vcan_problem(channel: str = VCAN) -> str | None:
+    """Why a real SocketCAN ``channel`` cannot be used here, or None if it can."""
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return f"this kernel has no SocketCAN (socket(AF_CAN) failed: {exc})"
+    try:
+        if not Path(f"/sys/class/net/{channel}").exists():
+            return f"no {channel} interface (modprobe vcan; ip link add dev {channel} type vcan; ip link set up {channel})"
+        try:
+            s.bind((channel,))
+        except OSError as exc:
+            return f"cannot bind to {channel}: {exc}"
+    finally:
+        s.close()
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if Path(str(item.fspath)).is_relative_to(Path(__file__).parent):
+            item.add_marker(pytest.mark.vcan)
+
+
+@pytest.fixture(scope="session")
+def vcan_channel() -> str:
+    """The name of a real, up vcan interface; fails (or skips with HIL_ALLOW_NO_VCAN=1) otherwise."""
+    problem = vcan_problem()
+    if problem:
+        if os.environ.get("HIL_ALLOW_NO_VCAN") == "1":
+            pytest.skip(f"vcan not available: {problem} (HIL_ALLOW_NO_VCAN=1)")
+        pytest.fail(
+            f"vcan not available: {problem}; run the suite through scripts/vcan_suite.sh",
+            pytrace=False,
+        )
+    return VCAN
