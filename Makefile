@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/hil sim
+	bash scripts/demo.sh
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
