@@ -73,7 +73,104 @@ class DcMotorParams:
     )
 
 
-RigModel = ThreeInertiaParams | DcMotorParams
+@dataclass(frozen=True)
+class ModularServoParams:
+    """Dulf's modular servo (Inteco-style) as a physical chain: the DC motor k/(T s + 1) plus
+    the modules the case study adds or removes: damping module, inertia load, backlash.
+
+    Without backlash the modules are rigidly coupled to the motor (one inertia, first order).
+    With backlash the chain is motor -(coupling: stiffness, dead zone +-backlash)- load side,
+    and the load side carries the coupling disc, the inertia load and the damping module.
+    Dulf et al. give no values for the modules: every default marked ASSUMED is a plausible
+    guess, not a measurement; measure your rig (docs/plant.md says how) and set them.
+    """
+
+    type: Literal["modular_servo"] = "modular_servo"
+    gain: float = field(
+        default=194.0,
+        metadata={
+            "doc": "bare motor: steady-state speed per unit input",
+            "unit": "rad/s per unit",
+            "gt": 0,
+        },
+    )
+    tau_s: float = field(
+        default=0.06025, metadata={"doc": "bare motor: time constant T", "unit": "s", "gt": 0}
+    )
+    input_unit: Literal["normalised", "volts"] = field(
+        default="normalised", metadata={"doc": "unit of the command"}
+    )
+    volts_per_unit: float = field(
+        default=12.0,
+        metadata={
+            "doc": "volts for a normalised input of 1 (input_unit: volts)",
+            "unit": "V",
+            "gt": 0,
+        },
+    )
+    motor_inertia_kg_m2: float = field(
+        default=6.0e-5,
+        metadata={
+            "doc": "ASSUMED rotor + tachogenerator inertia J_m; sets the torque scale (viscous b_m = J_m/T)",
+            "unit": "kg m^2",
+            "gt": 0,
+        },
+    )
+    damping_module: bool = field(default=False, metadata={"doc": "damping module attached"})
+    damping_nm_s_rad: float = field(
+        default=1.5e-4,
+        metadata={
+            "doc": "ASSUMED damping module (eddy-current brake) viscous coefficient",
+            "unit": "Nm s/rad",
+            "ge": 0,
+        },
+    )
+    inertia_load: bool = field(default=False, metadata={"doc": "inertia load module attached"})
+    load_inertia_kg_m2: float = field(
+        default=1.2e-4,
+        metadata={"doc": "ASSUMED inertia of the inertia load module", "unit": "kg m^2", "ge": 0},
+    )
+    backlash: bool = field(
+        default=False, metadata={"doc": "backlash module between motor and load"}
+    )
+    backlash_deg: float = field(
+        default=2.0,
+        metadata={
+            "doc": "ASSUMED dead-zone half width delta of the backlash module",
+            "unit": "deg",
+            "ge": 0,
+        },
+    )
+    coupling_stiffness_nm_rad: float = field(
+        default=5.0,
+        metadata={
+            "doc": "ASSUMED stiffness of the coupling once the backlash is closed",
+            "unit": "Nm/rad",
+            "gt": 0,
+        },
+    )
+    coupling_damping_nm_s_rad: float = field(
+        default=0.0,
+        metadata={"doc": "ASSUMED coupling damping while in contact", "unit": "Nm s/rad", "ge": 0},
+    )
+    coupling_inertia_kg_m2: float = field(
+        default=2.0e-5,
+        metadata={
+            "doc": "ASSUMED load-side disc of the backlash module (with backlash only)",
+            "unit": "kg m^2",
+            "gt": 0,
+        },
+    )
+    coulomb_nm: float = field(
+        default=0.0, metadata={"doc": "Coulomb friction at the motor", "unit": "Nm", "ge": 0}
+    )
+    load_torque_nm: float = field(
+        default=0.0,
+        metadata={"doc": "constant load torque disturbance on the load side", "unit": "Nm"},
+    )
+
+
+RigModel = ThreeInertiaParams | DcMotorParams | ModularServoParams
 
 
 @dataclass(frozen=True)

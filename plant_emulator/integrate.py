@@ -1,0 +1,249 @@
+"""Exact integration of piecewise-affine systems: linear flow per region, switches located.
+
+Why this and not an ODE solver: the three-inertia rig has an undamped mesh mode near
+2.3e3 rad/s and a dead zone. Implicit solvers damp the mode; explicit ones need tiny steps.
+Inside one region the system is linear with held (zero-order-hold) inputs, so its flow is
+exactly ``z(t + h) = expm(M h) z(t)`` for the augmented state ``z = [x, inputs, 1]``.
+Those matrices are precomputed once on a grid of step ``s`` (the "grid step").
+
+A step of any length T is cut into whole grid steps and one remainder ``rho < s``:
+
+* whole grid steps: one matrix-vector product gives the end state *and* every guard
+  (the linear functions that say "still in this region") at each grid point in between;
+* the remainder and the interval in which a guard first went negative use the Taylor
+  polynomial of the flow, whose order is chosen at build time so that it equals
+  ``expm`` to ~1e-15; the switch time is the polynomial's root (Newton, bracketed);
+* at the switch the region changes (a transition callback may also change the state,
+  e.g. zero the motor speed when Coulomb friction makes it stick) and integration goes on.
+
+What is not exact: an excursion across a region edge that starts and ends between two
+grid points (a grazing contact shorter than ``s``) is not seen. Its depth is at most
+``max|g''| s^2 / 8`` and its effect on the state is O(s^3) per missed excursion, so the
+method converges as ``s -> 0``; tests and ``bench/bench_plant.py`` show the error vs
+an independent DOP853 solution with events as ``s`` shrinks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+#: (new region index) = transition(old region, guard index, z); may modify z in place
+Transition = Callable[[int, int, np.ndarray], int]
+
+
+@dataclass(frozen=True)
+class Region:
+    """One linear region: ``z' = M z`` while every ``guards @ z >= 0``."""
+
+    m: np.ndarray  # (n, n) augmented generator; rows of held inputs and the constant are 0
+    guards: np.ndarray  # (g, n); may be (0, n): a region nothing leaves
+
+
+def taylor_order(m: np.ndarray, h: float, tol: float = 1e-17, max_order: int = 40) -> int:
+    """Order after which Taylor terms of expm(m h) are below tol (row-relative); checked
+    against scipy's expm (which itself is only good to ~1e-14 row-relative here)."""
+    exact = expm(m * h)
+    scale = np.maximum(np.abs(exact).max(axis=1, keepdims=True), 1e-300)
+    term = np.eye(m.shape[0])
+    acc = term.copy()
+    for j in range(1, max_order + 1):
+        term = term @ m * (h / j)
+        acc = acc + term
+        if np.all(np.abs(term) <= tol * scale):
+            if not np.all(np.abs(acc - exact) <= 1e-11 * scale):
+                raise ValueError(f"Taylor series and expm disagree at h = {h} s")
+            return j
+    raise ValueError(f"Taylor series of expm did not converge at h = {h} s (grid step too long)")
+
+
+class PiecewiseAffineFlow:
+    """Integrates ``z' = M_r z`` exactly between located switches of region ``r``.
+
+    ``grid_step_s`` is ``s``; ``grid_points`` is how many grid steps one precomputed block
+    spans (a step of ``grid_points * s``, e.g. the 1 ms control period, costs one product).
+    """
+
+    def __init__(
+        self,
+        regions: Sequence[Region],
+        transition: Transition,
+        *,
+        grid_step_s: float,
+        grid_points: int,
+        max_events_per_step: int = 100_000,
+    ) -> None:
+        if grid_step_s <= 0 or grid_points < 1:
+            raise ValueError("grid_step_s must be > 0 and grid_points >= 1")
+        self.regions = list(regions)
+        self.transition = transition
+        self.s = float(grid_step_s)
+        self.k_max = int(grid_points)
+        self.max_events = max_events_per_step
+        self.n = self.regions[0].m.shape[0]
+        self.events = 0  # switches located so far (diagnostic)
+        s = self.s
+        n = self.n
+        self._phi: list[list[np.ndarray]] = []  # [r][k] = expm(M s k), k = 0..K
+        self._block: list[list[np.ndarray | None]] = []  # [r][k] = [phi_k; G phi_1..G phi_k]
+        self._ng: list[int] = []
+        self._taylor: list[np.ndarray] = []  # [r] = stacked M^j/j!, ((J+1) n, n)
+        self._gtaylor: list[np.ndarray] = []  # [r] = stacked G M^j/j!, ((J+1) g, n)
+        self._order: list[int] = []
+        for reg in self.regions:
+            phis = [np.eye(n)] + [expm(reg.m * (s * k)) for k in range(1, self.k_max + 1)]
+            self._phi.append(phis)
+            g = reg.guards
+            self._ng.append(g.shape[0])
+            blocks: list[np.ndarray | None] = [None]
+            for k in range(1, self.k_max + 1):
+                rows = [phis[k]] + [g @ phis[i] for i in range(1, k + 1)]
+                blocks.append(np.ascontiguousarray(np.vstack(rows)))
+            self._block.append(blocks)
+            order = taylor_order(reg.m, s)
+            self._order.append(order)
+            terms = [np.eye(n)]
+            for j in range(1, order + 1):
+                terms.append(terms[-1] @ reg.m / j)
+            self._taylor.append(np.ascontiguousarray(np.vstack(terms)))
+            self._gtaylor.append(np.ascontiguousarray(np.vstack([g @ t for t in terms])))
+
+    # ------------------------------------------------------------------ flow
+    def flow(self, z: np.ndarray, region: int, t_s: float) -> tuple[np.ndarray, int]:
+        """Advance ``z`` (in ``region``) by ``t_s``; returns the new state and region."""
+        s = self.s
+        k_max = self.k_max
+        n = self.n
+        remaining = float(t_s)
+        events = 0
+        tiny = 1e-9 * s
+        while remaining > tiny:
+            k = int(remaining / s + 1e-9)
+            if k > k_max:
+                k = k_max
+            if k >= 1:
+                last = abs(remaining - k * s) <= tiny  # this block ends the step
+                e = self._block[region][k] @ z
+                if self._ng[region] == 0:
+                    z = e[:n]
+                    remaining = 0.0 if last else remaining - k * s
+                    continue
+                gvals = e[n:].tolist()
+                if min(gvals) >= 0.0:
+                    z = e[:n]
+                    remaining = 0.0 if last else remaining - k * s
+                    continue
+                ng = self._ng[region]
+                first = next(i for i, v in enumerate(gvals) if v < 0.0) // ng  # sample index - 1
+                if first:
+                    z = self._phi[region][first] @ z
+                    remaining -= first * s
+                h = s
+            else:
+                h = remaining
+            # Taylor piece of length h (h <= s): find the first guard root in (0, h]
+            tau, guard, coeffs = self._first_root(z, region, h)
+            z = self._taylor_eval(coeffs, tau)
+            if guard < 0:  # no switch inside
+                remaining = 0.0 if h >= remaining - tiny else remaining - h
+                continue
+            remaining -= tau
+            region = self.transition(region, guard, z)
+            events += 1
+            if events > self.max_events:
+                raise RuntimeError(
+                    f"more than {self.max_events} region switches in one step (chattering?)"
+                )
+        self.events += events
+        return z, region
+
+    def _taylor_eval(self, coeffs: np.ndarray, tau: float) -> np.ndarray:
+        powers = [1.0]
+        for _ in range(coeffs.shape[0] - 1):
+            powers.append(powers[-1] * tau)
+        return np.dot(powers, coeffs)
+
+    def _first_root(self, z: np.ndarray, region: int, h: float) -> tuple[float, int, np.ndarray]:
+        """(tau, guard, taylor coefficients); guard = -1 and tau = h if no guard goes negative."""
+        order = self._order[region]
+        coeffs = (self._taylor[region] @ z).reshape(order + 1, self.n)
+        ng = self._ng[region]
+        if ng == 0:
+            return h, -1, coeffs
+        gc = (self._gtaylor[region] @ z).reshape(order + 1, ng).T.tolist()
+        best_tau = math.inf
+        best = -1
+        for i, c in enumerate(gc):
+            tau = _first_negative(c, h)
+            if tau is not None and tau < best_tau:
+                best_tau, best = tau, i
+        if best < 0:
+            return h, -1, coeffs
+        return best_tau, best, coeffs
+
+
+def _horner(c: list[float], t: float) -> float:
+    acc = 0.0
+    for a in reversed(c):
+        acc = acc * t + a
+    return acc
+
+
+def _dhorner(c: list[float], t: float) -> float:
+    acc = 0.0
+    for j in range(len(c) - 1, 0, -1):
+        acc = acc * t + j * c[j]
+    return acc
+
+
+def _leading_sign(c: list[float], h: float) -> float:
+    """Sign of the polynomial just after 0: its first coefficient that matters on [0, h]."""
+    scale = max((abs(a) * h**j for j, a in enumerate(c)), default=0.0) or 1.0
+    for j, a in enumerate(c):
+        if abs(a) * h**j > 1e-13 * scale:
+            return 1.0 if a > 0 else -1.0
+    return 1.0
+
+
+def _first_negative(c: list[float], h: float) -> float | None:
+    """Earliest time in [0, h] where the guard polynomial c goes negative, or None.
+
+    At 0 the guard may sit exactly on the edge (just switched): then the sign of its first
+    significant coefficient decides whether it is entering (no event) or leaving (event at 0).
+    Only the end point and the start are sampled: an excursion inside (0, h) that returns
+    before h is not seen (see the module docstring).
+    """
+    g_end = _horner(c, h)
+    if g_end >= 0.0:
+        return None
+    g0 = c[0]
+    scale = max(abs(a) * h**j for j, a in enumerate(c))
+    if abs(g0) <= 1e-10 * scale:  # on the edge: entering or leaving?
+        if _leading_sign(c[1:], h) < 0:
+            return 0.0
+        g0 = 0.0
+    elif g0 < 0.0:
+        return 0.0
+    a, b = 0.0, h  # g(a) > 0 (or entering), g(b) < 0
+    t = h * g0 / (g0 - g_end) if g0 > 0 else 0.5 * h
+    for _ in range(60):
+        gt = _horner(c, t)
+        if gt < 0.0:
+            b = t
+        else:
+            a = t
+        if b - a <= 4e-16 * h + 1e-300:
+            break
+        d = _dhorner(c, t)
+        t_new = t - gt / d if d != 0.0 else 0.5 * (a + b)
+        if not (a < t_new < b):
+            t_new = 0.5 * (a + b)
+        if abs(t_new - t) <= 1e-15 * h:
+            t = t_new
+            break
+        t = t_new
+    return t
