@@ -315,6 +315,12 @@ class LoggingConfig:
     compression: Literal["zstd", "lz4", "none"] = field(
         default="zstd", metadata={"doc": "chunk compression"}
     )
+    writer: Literal["process", "thread"] = field(
+        default="process",
+        metadata={
+            "doc": "where serialisation and disk writes run: a separate process fed through shared memory (keeps the loop's GIL free), or a thread"
+        },
+    )
 
 
 @dataclass(frozen=True)

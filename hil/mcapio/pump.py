@@ -1,0 +1,77 @@
+"""The writer's loop, shared by the writer process and the writer thread.
+
+Takes queued ``(topic, log_time_ns, record)`` items, writes them through :class:`McapFile`,
+closes a chunk at least every ``flush_interval_s``, and turns the producer's drop counter
+into a /hil/events warning (never silent).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from hil.mcapio import schemas
+from hil.mcapio.filewriter import McapFile
+
+EVENTS_TOPIC = "/hil/events"
+EVENT_NAME = "hil.mcaplog"
+
+
+class Pump:
+    """Moves items from a queue into ``mf``; ``dropped`` reads the producer's drop counter."""
+
+    def __init__(self, mf: McapFile, dropped: Callable[[], int]) -> None:
+        self.mf = mf
+        self._dropped = dropped
+        self.reported_dropped = 0
+        self._last_report = 0.0
+        self.written = 0
+
+    def handle(self, item: object) -> None:
+        topic, log_time_ns, record = item  # type: ignore[misc]
+        self.mf.write(topic, record, log_time_ns)
+        self.written += 1
+
+    def report_drops(self, force: bool = False) -> None:
+        """A warning event when the drop counter moved (at most once per flush interval)."""
+        total = self._dropped()
+        if total == self.reported_dropped:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_report < self.mf.flush_interval_s:
+            return
+        new = total - self.reported_dropped
+        self.reported_dropped = total
+        self._last_report = now
+        t = time.time_ns()
+        self.mf.write(
+            EVENTS_TOPIC,
+            schemas.event(
+                "warning",
+                f"log queue full: dropped {new} records ({total} in total); "
+                "the writer could not keep up or was stalled",
+                name=EVENT_NAME,
+                time_ns=t,
+            ),
+            t,
+        )
+
+    def idle(self) -> None:
+        """Between batches: report drops, close a due chunk."""
+        self.report_drops()
+        self.mf.maybe_flush()
+
+    def finish(self, extra: dict | None = None) -> dict:
+        """Final drop report, closing metadata, summary; returns what was written."""
+        self.report_drops(force=True)
+        summary = {
+            "records_written": self.written,
+            "dropped": self._dropped(),
+            "counts": dict(self.mf.counts),
+            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **(extra or {}),
+        }
+        self.mf.add_metadata("hil.log_close", summary)
+        self.mf.finish()
+        summary["bytes"] = self.mf.tell()
+        return summary

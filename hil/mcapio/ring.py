@@ -1,0 +1,135 @@
+"""A single-producer single-consumer byte ring in shared memory (a memfd both processes map).
+
+The control thread's ``put`` is a ``marshal.dumps``, a CRC and two memory copies: no system
+call, no lock, no waiting. A full ring refuses the record and counts a drop. Each record is
+framed as ``<u32 length|kind><u32 crc32>`` + payload; the consumer accepts a record only when
+its CRC matches, so a record whose bytes are not yet visible to the other core (weakly
+ordered CPUs) is simply read again a moment later instead of being misread.
+
+Layout: producer counters at offset 0 (write_pos, write_count, dropped), consumer counters
+on their own cache line at 64 (read_pos, read_count), data from 128.
+"""
+
+from __future__ import annotations
+
+import marshal
+import mmap
+import os
+import pickle
+import struct
+import zlib
+from collections.abc import Callable
+
+HEADER_BYTES = 128
+_U64 = struct.Struct("<Q")
+_FRAME = struct.Struct("<II")
+_PRODUCER = struct.Struct("<QQQ")  # write_pos, write_count, dropped
+_CONSUMER = struct.Struct("<QQ")  # read_pos, read_count
+_OFF_DROPPED = 16
+_OFF_CONSUMER = 64
+_PICKLED = 0x8000_0000
+_LEN_MASK = 0x7FFF_FFFF
+
+
+def create_memfd(capacity: int) -> int:
+    """An anonymous shared-memory file of the ring's size (freed when the last user closes it)."""
+    fd = os.memfd_create("hil-mcaplog-ring", os.MFD_CLOEXEC)
+    os.ftruncate(fd, HEADER_BYTES + capacity)
+    return fd
+
+
+class Ring:
+    """One side of the ring over ``fd``; ``capacity`` data bytes, at most ``max_records`` queued."""
+
+    def __init__(self, fd: int, capacity: int, max_records: int) -> None:
+        self.capacity = capacity
+        self.max_records = max_records
+        self._map = mmap.mmap(fd, HEADER_BYTES + capacity)
+        self._buf = memoryview(self._map)
+        self._data = self._buf[HEADER_BYTES:]
+        # producer-local copies (the producer is the only writer of these)
+        self._wpos = 0
+        self._wcount = 0
+        self._dropped = 0
+
+    # --- producer ----------------------------------------------------------------------
+    def put(self, item: object) -> bool:
+        """Queue ``item`` (marshal-able, else pickled); False (and a counted drop) when full."""
+        try:
+            payload = marshal.dumps(item)
+            kind = 0
+        except ValueError:  # e.g. numpy scalars: the slow, still non-blocking path
+            payload = pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
+            kind = _PICKLED
+        n = len(payload)
+        size = n + 8
+        buf = self._buf
+        rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
+        wpos = self._wpos
+        if wpos + size - rpos > self.capacity or self._wcount - rcount >= self.max_records:
+            self._dropped += 1
+            _U64.pack_into(buf, _OFF_DROPPED, self._dropped)
+            return False
+        cap = self.capacity
+        start = wpos % cap
+        end = start + size
+        data = self._data
+        if end <= cap:
+            _FRAME.pack_into(data, start, n | kind, zlib.crc32(payload))
+            data[start + 8 : end] = payload
+        else:
+            frame = _FRAME.pack(n | kind, zlib.crc32(payload)) + payload
+            first = cap - start
+            data[start:cap] = frame[:first]
+            data[: size - first] = frame[first:]
+        self._wpos = wpos + size
+        self._wcount += 1
+        _PRODUCER.pack_into(buf, 0, self._wpos, self._wcount, self._dropped)
+        return True
+
+    @property
+    def dropped(self) -> int:
+        return _U64.unpack_from(self._buf, _OFF_DROPPED)[0]
+
+    def depth(self) -> int:
+        """Records queued and not yet taken by the consumer."""
+        wcount = _PRODUCER.unpack_from(self._buf, 0)[1]
+        return wcount - _CONSUMER.unpack_from(self._buf, _OFF_CONSUMER)[1]
+
+    # --- consumer ----------------------------------------------------------------------
+    def drain(self, handle: Callable[[object], None], limit: int = 4096) -> int:
+        """Hand up to ``limit`` queued items to ``handle`` in order; the number handled."""
+        buf = self._buf
+        data = self._data
+        cap = self.capacity
+        wpos = _PRODUCER.unpack_from(buf, 0)[0]
+        rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
+        done = 0
+        while rpos < wpos and done < limit:
+            head = self._read(data, rpos % cap, 8, cap)
+            word, crc = _FRAME.unpack(head)
+            n = word & _LEN_MASK
+            if n + 8 > wpos - rpos:
+                break  # header not visible yet
+            payload = self._read(data, (rpos + 8) % cap, n, cap)
+            if zlib.crc32(payload) != crc:
+                break  # bytes not visible yet: read again on the next drain
+            item = pickle.loads(payload) if word & _PICKLED else marshal.loads(payload)
+            rpos += n + 8
+            rcount += 1
+            done += 1
+            _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
+            handle(item)
+        return done
+
+    @staticmethod
+    def _read(data: memoryview, start: int, n: int, cap: int) -> bytes:
+        end = start + n
+        if end <= cap:
+            return bytes(data[start:end])
+        return bytes(data[start:cap]) + bytes(data[: end - cap])
+
+    def close(self) -> None:
+        self._data.release()
+        self._buf.release()
+        self._map.close()

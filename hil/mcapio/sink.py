@@ -1,0 +1,452 @@
+"""The log sink the daemon, the emulator and ``hil sim`` write through.
+
+``open_sink(path_or_dir, logging_cfg)`` returns a :class:`Sink`; ``sink.put(topic, record)``
+is bounded and non-blocking (a full queue counts a drop and returns False at once);
+``sink.close()`` drains and finalises (idempotent). Serialisation and disk writes happen in
+a separate writer process fed through a shared-memory ring (``writer: process``, the
+default), because a busy second thread in the loop's process delays a 1 kHz loop through
+the GIL; ``writer: thread`` keeps them in a thread of this process (measured worse, see
+bench/bench_mcaplog.py).
+
+A record is a JSON-able dict (numpy scalars are accepted); the sink copies it at ``put``
+(process writer) or keeps it until written (thread writer): do not mutate it after ``put``.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from hil.mcapio import schemas
+from hil.mcapio.meta import PROJECT_DIR, run_metadata
+from hil.mcapio.ring import Ring, create_memfd
+
+if TYPE_CHECKING:
+    from hil.config import LoggingConfig
+
+log = logging.getLogger("hil.mcaplog")
+
+#: Ring bytes per queued record the config's queue_size allows (records average ~0.4 kB).
+RING_BYTES_PER_RECORD = 256
+MIN_RING_BYTES = 1 << 20
+WRITER_START_TIMEOUT_S = 60.0
+WRITER_CLOSE_TIMEOUT_S = 120.0
+
+#: Compressed bytes per 1 kHz cycle, measured by bench/bench_mcaplog.py (zstd, 1 MiB
+#: chunks of 0.5 s): cycle record + /can/rx + /can/tx, and the cycle record alone.
+BYTES_PER_CYCLE_WITH_FRAMES = 160
+BYTES_PER_CYCLE_NO_FRAMES = 110
+#: Safety factor on the estimate (other compression, noisier data).
+SPACE_MARGIN = 2.0
+
+
+@dataclass
+class SinkResult:
+    """What ``close()`` found: the file, what was written and dropped, and whether it is whole."""
+
+    path: Path | None
+    complete: bool
+    records_written: int = 0
+    dropped: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    bytes: int = 0
+    error: str = ""
+
+
+class Sink:
+    """Base: the contract every sink keeps."""
+
+    path: Path | None = None
+
+    def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        """Queue ``record`` for ``topic``; ``log_time_ns`` defaults to now (epoch ns)."""
+        raise NotImplementedError
+
+    @property
+    def dropped(self) -> int:
+        raise NotImplementedError
+
+    def close(self) -> SinkResult:
+        raise NotImplementedError
+
+    def event(self, level: str | int, message: str, *, name: str = "hil", **kw: Any) -> bool:
+        """Queue a /hil/events record (foxglove.Log shape)."""
+        t = time.time_ns()
+        return self.put("/hil/events", schemas.event(level, message, name=name, time_ns=t, **kw), t)
+
+    def __enter__(self) -> Sink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class NullSink(Sink):
+    """Logging disabled: accepts and discards everything."""
+
+    def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        return True
+
+    @property
+    def dropped(self) -> int:
+        return 0
+
+    def close(self) -> SinkResult:
+        return SinkResult(None, True)
+
+
+class ProcessSink(Sink):
+    """Writer in a child process, fed through a shared-memory ring (no syscall per put)."""
+
+    def __init__(
+        self,
+        path: Path,
+        file_fd: int,
+        cfg: LoggingConfig,
+        metadata: dict[str, Any] | None,
+    ) -> None:
+        self.path = path
+        self._closed = False
+        self._late_drops = 0
+        self._result: SinkResult | None = None
+        capacity = max(MIN_RING_BYTES, cfg.queue_size * RING_BYTES_PER_RECORD)
+        ring_fd = create_memfd(capacity)
+        parent, child = socket.socketpair()
+        args = {
+            "capacity": capacity,
+            "max_records": cfg.queue_size,
+            "compression": cfg.compression,
+            "flush_interval_s": cfg.flush_interval_s,
+            "metadata": _str_values(metadata or {}),
+            "argv": " ".join(sys.argv),
+        }
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(PROJECT_DIR), env.get("PYTHONPATH", "")) if p
+        )
+        fds = (file_fd, ring_fd, child.fileno())
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "hil.mcapio.writer_proc", *map(str, fds), json.dumps(args)],
+                pass_fds=fds,
+                stdin=subprocess.DEVNULL,
+                env=env,
+            )
+        finally:
+            os.close(file_fd)
+            child.close()
+        self._ring = Ring(ring_fd, capacity, cfg.queue_size)
+        os.close(ring_fd)
+        self._sock = parent
+        self._buffer = b""
+        self._wait_line(WRITER_START_TIMEOUT_S, "start")
+        self.put = self._ring_put  # type: ignore[method-assign]
+
+    @property
+    def pid(self) -> int:
+        """The writer process's pid (tests SIGSTOP/SIGKILL it)."""
+        return self._proc.pid
+
+    def _wait_line(self, timeout_s: float, what: str) -> dict:
+        deadline = time.monotonic() + timeout_s
+        while b"\n" not in self._buffer:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"MCAP writer process did not {what} within {timeout_s} s")
+            self._sock.settimeout(left)
+            try:
+                chunk = self._sock.recv(65536)
+            except TimeoutError:
+                continue
+            if not chunk:
+                code = self._proc.wait(timeout=5)
+                raise RuntimeError(f"MCAP writer process exited (status {code}) during {what}")
+            self._buffer += chunk
+        line, _, self._buffer = self._buffer.partition(b"\n")
+        return json.loads(line)
+
+    def _ring_put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        return self._ring.put(
+            (topic, time.time_ns() if log_time_ns is None else log_time_ns, record)
+        )
+
+    def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        self._late_drops += 1  # only reached after close()
+        return False
+
+    @property
+    def dropped(self) -> int:
+        return self._late_drops + (self._result.dropped if self._result else self._ring.dropped)
+
+    @property
+    def queued(self) -> int:
+        """Records waiting for the writer."""
+        return 0 if self._closed else self._ring.depth()
+
+    def writer_alive(self) -> bool:
+        return self._proc.poll() is None
+
+    def close(self, timeout_s: float = WRITER_CLOSE_TIMEOUT_S) -> SinkResult:
+        if self._result is not None:
+            return self._result
+        self._closed = True
+        del self.put  # back to the class's put: counts late drops
+        dropped = self._ring.dropped
+        error = ""
+        summary: dict = {}
+        try:
+            self._sock.sendall(b'{"op": "close"}\n')
+            summary = self._wait_line(timeout_s, "finish")
+        except (OSError, TimeoutError, RuntimeError, ValueError) as exc:
+            error = f"{type(exc).__name__}: {exc}"
+        try:
+            code = self._proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            code = self._proc.wait()
+        if code != 0 and not error:
+            error = f"writer exited with status {code}"
+        self._sock.close()
+        self._ring.close()
+        self._result = SinkResult(
+            self.path,
+            complete=not error,
+            records_written=summary.get("records_written", 0),
+            dropped=summary.get("dropped", dropped),
+            counts=summary.get("counts", {}),
+            bytes=summary.get("bytes", 0),
+            error=error,
+        )
+        if error:
+            log.warning("MCAP log %s is unfinished (%s); `hil log recover` it", self.path, error)
+        return self._result
+
+
+class ThreadSink(Sink):
+    """Writer in a thread of this process (simpler; its serialisation competes for the GIL)."""
+
+    def __init__(self, path: Path, file_fd: int, cfg: LoggingConfig, metadata: dict | None) -> None:
+        from hil.mcapio.filewriter import McapFile
+        from hil.mcapio.pump import Pump
+
+        self.path = path
+        self._maxlen = cfg.queue_size
+        self._queue: collections.deque = collections.deque()
+        self._dropped = 0
+        self._stop = threading.Event()
+        self._result: SinkResult | None = None
+        self._stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
+        meta = {"hil": {**run_metadata(), "writer": "thread"}}
+        if metadata:
+            meta["run"] = _str_values(metadata)
+        self._mf = McapFile(
+            self._stream,
+            compression=cfg.compression,
+            flush_interval_s=cfg.flush_interval_s,
+            metadata=meta,
+        )
+        self._pump = Pump(self._mf, lambda: self._dropped)
+        self._thread = threading.Thread(target=self._run, name="hil-mcaplog", daemon=True)
+        self._thread.start()
+
+    def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        q = self._queue
+        if len(q) >= self._maxlen or self._result is not None:
+            self._dropped += 1
+            return False
+        q.append((topic, time.time_ns() if log_time_ns is None else log_time_ns, record))
+        return True
+
+    @property
+    def dropped(self) -> int:
+        return self._dropped
+
+    @property
+    def queued(self) -> int:
+        return len(self._queue)
+
+    def _run(self) -> None:
+        q = self._queue
+        pump = self._pump
+        while True:
+            n = 0
+            while q and n < 4096:
+                pump.handle(q.popleft())
+                n += 1
+            pump.idle()
+            if not n:
+                if self._stop.is_set() and not q:
+                    return
+                self._stop.wait(0.005)
+
+    def close(self) -> SinkResult:
+        if self._result is not None:
+            return self._result
+        self._stop.set()
+        self._thread.join()
+        summary = self._pump.finish({"close_reason": "close"})
+        self._stream.close()
+        self._result = SinkResult(
+            self.path,
+            True,
+            records_written=summary["records_written"],
+            dropped=self._dropped,
+            counts=summary["counts"],
+            bytes=summary["bytes"],
+        )
+        return self._result
+
+
+class InlineSink(Sink):
+    """Serialise and write in the caller's thread: the benchmark's baseline, and offline tools."""
+
+    def __init__(self, path: Path, file_fd: int, cfg: LoggingConfig, metadata: dict | None) -> None:
+        from hil.mcapio.filewriter import McapFile
+        from hil.mcapio.pump import Pump
+
+        self.path = path
+        self._stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
+        meta = {"hil": {**run_metadata(), "writer": "inline"}}
+        if metadata:
+            meta["run"] = _str_values(metadata)
+        self._mf = McapFile(
+            self._stream,
+            compression=cfg.compression,
+            flush_interval_s=cfg.flush_interval_s,
+            metadata=meta,
+        )
+        self._pump = Pump(self._mf, lambda: 0)
+        self._result: SinkResult | None = None
+
+    def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        if self._result is not None:
+            return False
+        self._pump.handle((topic, time.time_ns() if log_time_ns is None else log_time_ns, record))
+        return True
+
+    @property
+    def dropped(self) -> int:
+        return 0
+
+    def close(self) -> SinkResult:
+        if self._result is None:
+            summary = self._pump.finish({"close_reason": "close"})
+            self._stream.close()
+            self._result = SinkResult(
+                self.path, True, summary["records_written"], 0, summary["counts"], summary["bytes"]
+            )
+        return self._result
+
+
+SINKS = {"process": ProcessSink, "thread": ThreadSink, "inline": InlineSink}
+
+
+def _str_values(d: dict[str, Any]) -> dict[str, str]:
+    return {str(k): v if isinstance(v, str) else json.dumps(v, default=str) for k, v in d.items()}
+
+
+def log_file_name(run_name: str | None, when_ns: int | None = None) -> str:
+    """``<run_name>_<UTC yyyymmddThhmmss>Z.mcap`` (microseconds keep quick reruns apart)."""
+    t = time.time_ns() if when_ns is None else when_ns
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(t // 1_000_000_000))
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in (run_name or "run"))
+    return f"{safe}_{stamp}.{(t // 1000) % 1_000_000:06d}Z.mcap"
+
+
+def create_log_file(path_or_dir: str | Path, run_name: str | None) -> tuple[Path, int]:
+    """Create the run's file exclusively (never overwrite); returns its path and an open fd.
+
+    A path ending in ``.mcap`` is used as given (and refused if it exists); anything else is
+    a folder (created) in which a fresh name is chosen.
+    """
+    from hil.schema import ConfigError
+
+    target = Path(path_or_dir)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
+    if target.suffix == ".mcap":
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            return target, os.open(target, flags, 0o640)
+        except FileExistsError:
+            raise ConfigError(
+                "logging.dir", str(target), "exists; logs are never overwritten"
+            ) from None
+    target.mkdir(parents=True, exist_ok=True)
+    base = log_file_name(run_name)
+    for i in range(1000):
+        path = target / (base if i == 0 else base.replace(".mcap", f"-{i}.mcap"))
+        try:
+            return path, os.open(path, flags, 0o640)
+        except FileExistsError:
+            continue
+    raise ConfigError("logging.dir", str(target), "no free log file name (1000 tries)")
+
+
+def expected_log_bytes(duration_s: float, period_s: float = 0.001, frames: bool = True) -> int:
+    """Expected file size of a run, with :data:`SPACE_MARGIN` (measured per-cycle sizes)."""
+    per_cycle = BYTES_PER_CYCLE_WITH_FRAMES if frames else BYTES_PER_CYCLE_NO_FRAMES
+    return int(duration_s / period_s * per_cycle * SPACE_MARGIN) + (1 << 20)
+
+
+def check_free_space(
+    directory: str | Path, duration_s: float, period_s: float = 0.001, frames: bool = True
+) -> int:
+    """Refuse (ConfigError) a run whose log cannot fit on the disk; returns the bytes needed."""
+    from hil.schema import ConfigError
+
+    need = expected_log_bytes(duration_s, period_s, frames)
+    d = Path(directory)
+    probe = d if d.suffix != ".mcap" else d.parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if free < need:
+        raise ConfigError(
+            "logging.dir",
+            str(directory),
+            f"has {free / 1e6:.1f} MB free but a {duration_s:g} s run at {1 / period_s:g} Hz "
+            f"needs about {need / 1e6:.1f} MB of log; free space, log elsewhere, or shorten duration_s",
+        )
+    return need
+
+
+def open_sink(
+    path_or_dir: str | Path | None,
+    logging_cfg: LoggingConfig,
+    *,
+    metadata: dict | None = None,
+    run_name: str | None = None,
+    duration_s: float | None = None,
+    period_s: float = 0.001,
+    writer: str | None = None,
+) -> Sink:
+    """Open the run's log. ``path_or_dir`` None means ``logging_cfg.dir``.
+
+    With ``duration_s``, free disk space is checked first (ConfigError when it cannot fit).
+    ``writer`` overrides ``logging_cfg.writer`` ('process', 'thread' or 'inline').
+    """
+    if not logging_cfg.enabled:
+        return NullSink()
+    target = Path(logging_cfg.dir if path_or_dir is None else path_or_dir)
+    if duration_s is not None:
+        check_free_space(target, duration_s, period_s, logging_cfg.frames)
+    kind = writer or getattr(logging_cfg, "writer", "process")
+    try:
+        cls = SINKS[kind]
+    except KeyError:
+        from hil.schema import ConfigError
+
+        raise ConfigError("logging.writer", kind, f"must be one of {sorted(SINKS)}") from None
+    path, fd = create_log_file(target, run_name)
+    return cls(path, fd, logging_cfg, metadata)

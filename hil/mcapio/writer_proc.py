@@ -1,0 +1,89 @@
+"""The writer process: ``python -m hil.mcapio.writer_proc FILE_FD RING_FD CTL_FD ARGS_JSON``.
+
+Started by :class:`hil.mcapio.sink.ProcessSink` with the log file (already created by the
+parent, so path errors surface there), the shared ring and a control socket. It polls the
+ring, sleeping on the control socket between batches; a ``close`` line or the socket's EOF
+(the parent died, even by SIGKILL) makes it drain the ring and finish a valid file. SIGINT
+is ignored (a terminal's Ctrl-C is the parent's to handle); SIGTERM finishes the file within
+a few seconds even if the parent never closes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import signal
+import socket
+import sys
+import time
+
+from hil.mcapio.filewriter import McapFile
+from hil.mcapio.meta import run_metadata
+from hil.mcapio.pump import Pump
+from hil.mcapio.ring import Ring
+
+IDLE_S = 0.005  # sleep between empty polls of the ring
+TERM_GRACE_S = 3.0
+
+
+def main(argv: list[str]) -> int:
+    file_fd, ring_fd, ctl_fd = (int(a) for a in argv[:3])
+    args = json.loads(argv[3])
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    term_at: list[float] = []
+    signal.signal(signal.SIGTERM, lambda *_: term_at.append(time.monotonic() + TERM_GRACE_S))
+
+    ctl = socket.socket(fileno=ctl_fd)
+    ring = Ring(ring_fd, args["capacity"], args["max_records"])
+    os.close(ring_fd)
+    stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
+    meta = {"hil": {**run_metadata(), "argv": args.get("argv", ""), "writer": "process"}}
+    if args.get("metadata"):
+        meta["run"] = args["metadata"]
+    mf = McapFile(
+        stream,
+        compression=args["compression"],
+        flush_interval_s=args["flush_interval_s"],
+        metadata=meta,
+    )
+    pump = Pump(mf, lambda: ring.dropped)
+    reason = "close"
+    ctl.sendall(b'{"ready": true}\n')
+    while True:
+        n = ring.drain(pump.handle)
+        if n:
+            pump.idle()
+            continue
+        pump.idle()
+        due = mf.seconds_to_flush()
+        timeout = IDLE_S if due is None else min(IDLE_S, due)
+        if term_at and time.monotonic() >= term_at[0]:
+            reason = "sigterm"
+            break
+        try:
+            readable, _, _ = select.select([ctl], [], [], timeout)
+        except InterruptedError:
+            continue
+        if readable:
+            try:
+                line = ctl.recv(4096)
+            except OSError:
+                line = b""
+            if not line:
+                reason = "parent gone"
+                break
+            if b"close" in line:
+                break
+    while ring.drain(pump.handle, limit=1 << 30):
+        pass
+    summary = pump.finish({"close_reason": reason})
+    stream.close()
+    with contextlib.suppress(OSError):
+        ctl.sendall(json.dumps(summary).encode() + b"\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
