@@ -1,0 +1,82 @@
+"""`hil log info FILE` and `hil log recover FILE [-o OUT]`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from hil.schema import ConfigError
+
+HELP = "MCAP log tools: info (channels, counts, duration, gaps), recover (a killed run's file)"
+DESCRIPTION = """\
+MCAP log tools.
+
+  info FILE             channels, message counts, duration, seq and time gaps, drops
+  recover FILE [-o OUT] write every complete chunk of a killed run's FILE to a valid MCAP
+                        (default OUT: beside FILE, ending .recovered.mcap) and say what was lost
+
+Every reader in this project (replay, report, info) opens an unfinished file through the
+recovery path; `recover` writes the result out for other tools (Foxglove, the mcap CLI).
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="log_command", metavar="ACTION", required=True)
+    info = sub.add_parser("info", help="channels, counts, duration and gaps of FILE")
+    info.add_argument("file", help="MCAP log (finished or killed)")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(_run=run_info)
+    rec = sub.add_parser("recover", help="turn a killed run's FILE into a valid MCAP")
+    rec.add_argument("file", help="MCAP log written by a killed run")
+    rec.add_argument("-o", "--output", help="output file (default: FILE.recovered.mcap beside it)")
+    rec.add_argument("-f", "--force", action="store_true", help="overwrite OUT if it exists")
+    rec.add_argument("--json", action="store_true", help="print the report as JSON")
+    rec.set_defaults(_run=run_recover)
+
+
+def _existing(path: str) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("FILE", path, "no such file")
+    return p
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from hil.mcapio.info import log_info
+
+    src = _existing(args.file)
+    try:
+        info = log_info(src)
+    except ValueError as exc:
+        raise ConfigError("FILE", args.file, str(exc)) from None
+    print(info.to_json() if args.json else info.format())
+    return 0
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    from hil.mcapio.reader import recover, recovered_path
+
+    src = _existing(args.file)
+    out = Path(args.output) if args.output else recovered_path(src)
+    if out.exists() and not args.force:
+        raise ConfigError("-o", str(out), "exists; pass --force to overwrite")
+    try:
+        report = recover(src, out, overwrite=args.force)
+    except ValueError as exc:
+        raise ConfigError("FILE", args.file, str(exc)) from None
+    if args.json:
+        d = asdict(report)
+        d.pop("topics", None)
+        d["output"] = str(out)
+        d["lost_bytes"] = report.lost_bytes
+        print(json.dumps(d, indent=2))
+    else:
+        print(report.summary())
+        print(f"wrote {out}")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:  # the subparsers set _run; kept for the CLI contract
+    return run_info(args)
