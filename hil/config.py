@@ -228,7 +228,10 @@ class AntiWindupConfig:
     )
     tracking_gain: float | None = field(
         default=None,
-        metadata={"doc": "back-calculation gain Kt; null = 1/T", "unit": "1/s", "ge": 0},
+        metadata={
+            "doc": "back-calculation gain Kt; null = 1/d0, d0 the integrating element's feedthrough (T for the integer integrator, T^alpha for GL s^-alpha): the excess goes in one step",
+            "ge": 0,
+        },
     )
 
 

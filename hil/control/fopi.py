@@ -1,0 +1,143 @@
+"""FO-PI of Dulf, Şuşcă & Kovács: C(s) = Kp + Ki / s^alpha, with a choice of realisation.
+
+Realisations of the fractional operator (``realisation``):
+
+- ``crone1``: first-generation CRONE IIR (n zero/pole pairs over a band), discretised;
+- ``oustaloup``: Oustaloup's 2N+1 IIR over a band, discretised;
+- ``gl``: Grünwald-Letnikov, short memory L (or full);
+- ``constant_cost``: the sum-of-exponentials form of GL (cost per step independent of L).
+
+Every band-limited or short-memory realisation of s^-alpha has a finite DC gain, so the
+non-split form loses integral action: with the paper's approximant (DC gain 0.14736) on
+194/(0.06025 s + 1) the loop gain at DC is 28.59 and 3.4 % steady-state error remains
+(the paper's 4.1 % reference offset cancels it). The **split** form (default)
+
+    Ki / s^alpha = Ki * s^(1-alpha) * (1/s),   error -> s^(1-alpha) -> true integrator
+
+keeps the realisation for the small-order s^(1-alpha) only and ends in an integer
+integrator whose state is the I term, so the steady-state error is zero and the integer
+anti-windup applies (:class:`~hil.control.base.IntegralLaw`).
+"""
+
+from __future__ import annotations
+
+from hil.control import approx
+from hil.control.base import IntegralLaw
+from hil.control.fractional import ConstantCostOperator, GLOperator
+
+REALISATIONS = ("crone1", "oustaloup", "gl", "constant_cost")
+
+
+def make_operator(
+    a: float,
+    period: float,
+    realisation: str,
+    *,
+    memory: int | None = 10000,
+    approx_order: int = 2,
+    band: tuple[float, float] = (0.3, 30.0),
+    discretisation: str = "tustin",
+    prewarp: float | None = None,
+):
+    """A streaming realisation of s^a at period T (any of :data:`REALISATIONS`)."""
+    if realisation == "gl":
+        return GLOperator(a, period, memory)
+    if realisation == "constant_cost":
+        return ConstantCostOperator(a, period, memory)
+    if realisation in ("crone1", "oustaloup"):
+        wb, wh = band
+        g = (approx.crone1 if realisation == "crone1" else approx.oustaloup)(
+            a, wb, wh, approx_order
+        )
+        return approx.SosFilter(approx.discretise(g, period, discretisation, prewarp))
+    raise ValueError(f"realisation must be one of {REALISATIONS}, got {realisation!r}")
+
+
+class FopiDirectLaw:
+    """Non-split FO-PI: u = Kp*e + F(Ki*e + c), F a realisation of s^-alpha.
+
+    ``c`` is the anti-windup input: back-calculation feeds Kt*(u - u_unlimited) of the
+    previous step (F has feedthrough, so the current excess is known only after its
+    output); conditional integration feeds 0 instead of Ki*e while the previous step was
+    limited in the direction Ki*e pushes. ``integral`` is F's output, the I term.
+    """
+
+    __slots__ = ("kp", "ki", "op", "integral", "_method", "_kt", "_corr", "_sat_prev")
+
+    def __init__(self, kp: float, ki: float, op):
+        self.kp = float(kp)
+        self.ki = float(ki)
+        self.op = op
+        self.integral = 0.0
+        self._corr = 0.0
+        self._sat_prev = 0
+        self.set_anti_windup("back_calculation", None)
+
+    def set_anti_windup(self, method: str, tracking_gain: float | None) -> None:
+        self._method = method
+        self._kt = 1.0 / self.op.feedthrough if tracking_gain is None else tracking_gain
+
+    def reset(self) -> None:
+        self.op.reset()
+        self.integral = 0.0
+        self._corr = 0.0
+        self._sat_prev = 0
+
+    def output(self, r: float, y: float) -> float:
+        e = r - y
+        v = self.ki * e
+        if (
+            self._method == "conditional"
+            and self._sat_prev != 0
+            and (v > 0) == (self._sat_prev > 0)
+        ):
+            v = 0.0
+        self.integral = self.op.step(v + self._corr)
+        return self.kp * e + self.integral
+
+    def commit(self, u: float, u_un: float, sat_dir: int, drive_saturated: bool) -> None:
+        if drive_saturated and sat_dir == 0:
+            sat_dir = 1 if u > 0 else (-1 if u < 0 else 0)
+            self._corr = 0.0
+            self._sat_prev = sat_dir
+            return
+        self._sat_prev = sat_dir
+        self._corr = self._kt * (u - u_un) if self._method == "back_calculation" else 0.0
+
+    def initialise(self, u: float, r: float, y: float) -> None:
+        e = r - y
+        target = u - self.kp * e
+        g = self.op.primed_gain
+        self.op.prime(target / g)
+        self.integral = target
+        self._corr = 0.0
+        self._sat_prev = 0
+
+
+def make_fopi(
+    kp: float,
+    ki: float,
+    alpha: float,
+    period: float,
+    *,
+    realisation: str = "crone1",
+    split: bool = True,
+    approx_order: int = 2,
+    band: tuple[float, float] = (0.3, 30.0),
+    discretisation: str = "tustin",
+    prewarp: float | None = None,
+    memory: int | None = 10000,
+):
+    """The FO-PI law for the given realisation, split (default) or not."""
+    kw = dict(
+        memory=memory,
+        approx_order=approx_order,
+        band=band,
+        discretisation=discretisation,
+        prewarp=prewarp,
+    )
+    if split:
+        op = make_operator(1.0 - alpha, period, realisation, **kw)
+        return IntegralLaw(kp, ki, 0.0, period, pre=op, p_on_error=True)
+    op = make_operator(-alpha, period, realisation, **kw)
+    return FopiDirectLaw(kp, ki, op)
