@@ -1,8 +1,9 @@
 """A single-producer single-consumer byte ring in shared memory (a memfd both processes map).
 
-The control thread's ``put`` is a ``marshal.dumps``, a CRC and two memory copies: no system
+The control thread's ``put`` is a ``pickle.dumps`` (measured faster than ``marshal`` for a
+25-field dict, and exact for numpy scalars), a CRC and two memory copies: no system
 call, no lock, no waiting. A full ring refuses the record and counts a drop. Each record is
-framed as ``<u32 length|kind><u32 crc32>`` + payload; the consumer accepts a record only when
+framed as ``<u32 length><u32 crc32>`` + payload; the consumer accepts a record only when
 its CRC matches, so a record whose bytes are not yet visible to the other core (weakly
 ordered CPUs) is simply read again a moment later instead of being misread.
 
@@ -12,7 +13,6 @@ on their own cache line at 64 (read_pos, read_count), data from 128.
 
 from __future__ import annotations
 
-import marshal
 import mmap
 import os
 import pickle
@@ -27,8 +27,8 @@ _PRODUCER = struct.Struct("<QQQ")  # write_pos, write_count, dropped
 _CONSUMER = struct.Struct("<QQ")  # read_pos, read_count
 _OFF_DROPPED = 16
 _OFF_CONSUMER = 64
-_PICKLED = 0x8000_0000
-_LEN_MASK = 0x7FFF_FFFF
+_PROTOCOL = 5
+_dumps = pickle.dumps
 
 
 def create_memfd(capacity: int) -> int:
@@ -54,13 +54,8 @@ class Ring:
 
     # --- producer ----------------------------------------------------------------------
     def put(self, item: object) -> bool:
-        """Queue ``item`` (marshal-able, else pickled); False (and a counted drop) when full."""
-        try:
-            payload = marshal.dumps(item)
-            kind = 0
-        except ValueError:  # e.g. numpy scalars: the slow, still non-blocking path
-            payload = pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
-            kind = _PICKLED
+        """Queue ``item`` (pickled); False (and a counted drop) when full."""
+        payload = _dumps(item, _PROTOCOL)
         n = len(payload)
         size = n + 8
         buf = self._buf
@@ -75,10 +70,10 @@ class Ring:
         end = start + size
         data = self._data
         if end <= cap:
-            _FRAME.pack_into(data, start, n | kind, zlib.crc32(payload))
+            _FRAME.pack_into(data, start, n, zlib.crc32(payload))
             data[start + 8 : end] = payload
         else:
-            frame = _FRAME.pack(n | kind, zlib.crc32(payload)) + payload
+            frame = _FRAME.pack(n, zlib.crc32(payload)) + payload
             first = cap - start
             data[start:cap] = frame[:first]
             data[: size - first] = frame[first:]
@@ -107,14 +102,13 @@ class Ring:
         done = 0
         while rpos < wpos and done < limit:
             head = self._read(data, rpos % cap, 8, cap)
-            word, crc = _FRAME.unpack(head)
-            n = word & _LEN_MASK
+            n, crc = _FRAME.unpack(head)
             if n + 8 > wpos - rpos:
                 break  # header not visible yet
             payload = self._read(data, (rpos + 8) % cap, n, cap)
             if zlib.crc32(payload) != crc:
                 break  # bytes not visible yet: read again on the next drain
-            item = pickle.loads(payload) if word & _PICKLED else marshal.loads(payload)
+            item = pickle.loads(payload)
             rpos += n + 8
             rcount += 1
             done += 1

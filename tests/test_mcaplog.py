@@ -1,0 +1,436 @@
+"""The MCAP sink: round trip through the real mcap reader, drops, kills, recovery, the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hil import mcaplog
+from hil.cli import main
+from hil.config import DEFAULT_CONFIG, LoggingConfig, load_config
+from hil.mcapio import schemas
+from hil.mcapio.filewriter import McapFile
+from hil.schema import ConfigError
+
+FAST = LoggingConfig(queue_size=4096, flush_interval_s=0.1)
+
+
+def cycle(seq: int, **extra: object) -> dict:
+    return {
+        "seq": seq,
+        "t_deadline_ns": 1_000_000 * seq,
+        "t_wake_ns": 1_000_000 * seq + 37_000,
+        "count": 8 * seq - 3,
+        "speed_rad_s": 0.785 * seq,
+        "setpoint_rad_s": 50.0,
+        "command_raw": 4.2,
+        "command_applied": 3.84,
+        "saturated": True,
+        "anti_windup_active": seq % 2 == 0,
+        "lateness_us": 37.0,
+        "flags": 1,
+        **extra,
+    }
+
+
+def sample_records() -> dict[str, list[dict]]:
+    cfg = load_config(DEFAULT_CONFIG)
+    return {
+        "/hil/cycle": [cycle(i) for i in range(50)]
+        + [cycle(50, speed_rad_s=math.nan, command_raw=math.inf, unknown_future_field="ok")],
+        "/can/rx": [
+            {
+                "timestamp_s": 1765500000.000123,
+                "arbitration_id": 0x121,
+                "is_extended_id": False,
+                "is_remote_frame": False,
+                "is_error_frame": False,
+                "is_fd": False,
+                "bitrate_switch": False,
+                "error_state_indicator": False,
+                "dlc": 8,
+                "data": [1, 2, 3, 4, 5, 6, 7, 255],
+                "direction": "rx",
+                "channel": "vcan0",
+            }
+        ],
+        "/can/tx": [
+            {
+                "timestamp_s": 1765500000.0002,
+                "arbitration_id": 0x1ABCDE,
+                "is_extended_id": True,
+                "dlc": 2,
+                "data": [0, 9],
+                "direction": "tx",
+            }
+        ],
+        "/hil/config": [
+            mcaplog.config_record(cfg, 0),
+            mcaplog.config_record(cfg, 1, changed=["x"]),
+        ],
+        "/hil/events": [schemas.event("info", "started"), schemas.event("error", "fault", line=3)],
+        "/hil/stats": [{"cycles": 1000, "lateness_p99_us": 80.5, "log_dropped": 0}],
+        "/plant/state": [
+            {"seq": i, "plant_time_s": i * 1e-3, "omega_rad_s": [0.1, 0.2, -0.3]} for i in range(5)
+        ],
+    }
+
+
+def equal(a: object, b: object) -> bool:
+    """Deep equality where NaN equals NaN and tuples equal lists (JSON has no tuples)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return (math.isnan(a) and math.isnan(b)) or a == b
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(equal(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(equal(x, y) for x, y in zip(a, b, strict=True))
+    return a == b and type(a) is type(b)
+
+
+def read_raw(path: Path) -> tuple[dict, dict[str, list[dict]], list]:
+    """With the mcap library only: channels (topic -> (schema, message encoding)), raw JSON."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None, "finished files have a summary"
+        chans = {
+            c.topic: (summary.schemas[c.schema_id], c.message_encoding)
+            for c in summary.channels.values()
+        }
+        raw: dict[str, list[dict]] = {}
+        for _s, ch, msg in reader.iter_messages(log_time_order=False):
+            raw.setdefault(ch.topic, []).append(json.loads(msg.data))
+        meta = list(reader.iter_metadata())
+    return chans, raw, meta
+
+
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_round_trip_through_the_mcap_reader(tmp_path: Path, writer: str) -> None:
+    records = sample_records()
+    with mcaplog.open_sink(
+        tmp_path, FAST, run_name="rt", metadata={"rig": "bench 1"}, writer=writer
+    ) as sink:
+        for topic, recs in records.items():
+            for r in recs:
+                assert sink.put(topic, r)
+    assert sink.dropped == 0
+    assert sink.path.name.startswith("rt_") and sink.path.suffix == ".mcap"
+    chans, raw, meta = read_raw(sink.path)
+    assert set(chans) == set(records)
+    for topic, (schema, encoding) in chans.items():
+        assert encoding == "json" and schema.encoding == "jsonschema"
+        assert schema.name == schemas.TOPIC_SCHEMAS[topic]["title"]
+        stored = json.loads(schema.data)
+        assert stored == schemas.TOPIC_SCHEMAS[topic]
+        assert len(raw[topic]) == len(records[topic])
+        for rec in raw[topic]:
+            assert schemas.validate(rec, stored) == [], (topic, rec)
+    assert raw["/hil/events"][0]["level"] == 2 and raw["/hil/events"][1]["level"] == 4
+    # values equal after decoding, NaN/inf included
+    got = mcaplog.LogReader(sink.path).by_topic()
+    for topic, recs in records.items():
+        for want, have in zip(recs, got[topic], strict=True):
+            assert equal(want, have), (topic, want, have)
+    # file metadata: versions, host, CPU, git when known, the caller's metadata
+    names = {m.name: m.metadata for m in meta}
+    hil = names["hil"]
+    for key in ("project_version", "python", "numpy", "blas", "host", "cpu", "git_revision"):
+        assert key in hil
+    assert hil["writer"] == writer
+    assert names["run"] == {"rig": "bench 1"}
+    assert json.loads(names["hil.log_close"]["dropped"]) == 0
+
+
+def test_nan_is_written_as_null_plus_a_flag_and_round_trips(tmp_path: Path) -> None:
+    rec = {"seq": 1, "speed_rad_s": math.nan, "x": [1.0, -math.inf], "nested": {"a": math.inf}}
+    with mcaplog.open_sink(tmp_path / "nan.mcap", FAST, writer="inline") as sink:
+        sink.put("/hil/cycle", rec)
+    _, raw, _ = read_raw(sink.path)
+    (written,) = raw["/hil/cycle"]
+    assert written["speed_rad_s"] is None and written["x"] == [1.0, None]
+    assert written["nested"] == {"a": None}
+    assert written["nonfinite"] == {"speed_rad_s": "nan", "x[1]": "-inf", "nested.a": "inf"}
+    (back,) = mcaplog.read_records(sink.path, "/hil/cycle")
+    assert math.isnan(back["speed_rad_s"]) and back["x"][1] == -math.inf
+    assert back["nested"]["a"] == math.inf and "nonfinite" not in back
+    assert schemas.validate(written, schemas.CYCLE) == []
+
+
+def test_numpy_values_and_unknown_topics_are_accepted(tmp_path: Path) -> None:
+    with mcaplog.open_sink(tmp_path, FAST) as sink:
+        assert sink.put("/hil/cycle", {"seq": 3, "speed_rad_s": np.float64(2.5), "v": np.arange(3)})
+        assert sink.put("/my/new/topic", {"anything": 1})
+    got = mcaplog.LogReader(sink.path).by_topic()
+    assert got["/hil/cycle"] == [{"seq": 3, "speed_rad_s": 2.5, "v": [0, 1, 2]}]
+    assert got["/my/new/topic"] == [{"anything": 1}]
+    assert mcaplog.LogReader(sink.path).channels()["/my/new/topic"][0] == "hil.Record"
+
+
+def _stopped(pid: int) -> bool:
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "T"
+
+
+def test_full_queue_drops_and_counts_and_never_blocks(tmp_path: Path) -> None:
+    cfg = LoggingConfig(queue_size=64, flush_interval_s=0.1)
+    sink = mcaplog.open_sink(tmp_path, cfg)
+    os.kill(sink.pid, signal.SIGSTOP)  # a stalled writer
+    try:
+        deadline = time.monotonic() + 10
+        while not _stopped(sink.pid):
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        results: list[bool] = []
+        t = threading.Thread(
+            target=lambda: results.extend(sink.put("/hil/cycle", cycle(i)) for i in range(1000))
+        )
+        t.start()
+        t.join(timeout=30)
+        assert not t.is_alive(), "put blocked on a stalled writer"
+        assert results.count(True) == 64 and results[:64] == [True] * 64
+        assert sink.dropped == 1000 - 64
+    finally:
+        os.kill(sink.pid, signal.SIGCONT)
+    result = sink.close()
+    assert result.complete and result.dropped == 936
+    got = mcaplog.LogReader(sink.path).by_topic()
+    assert [r["seq"] for r in got["/hil/cycle"]] == list(range(64))
+    drops = [e for e in got["/hil/events"] if "dropped" in e["message"]]
+    assert drops and "936" in drops[-1]["message"] and drops[-1]["level"] == 3
+    assert sink.put("/hil/cycle", cycle(0)) is False and sink.dropped == 937
+    assert sink.close() is result  # idempotent
+
+
+PRODUCER = textwrap.dedent(
+    """
+    import sys, time
+    from hil.config import LoggingConfig
+    from hil.mcaplog import open_sink
+    sink = open_sink(sys.argv[1], LoggingConfig(flush_interval_s=float(sys.argv[2])))
+    print(sink.path, sink.pid, flush=True)
+    seq = 0
+    next_t = time.monotonic()
+    while True:
+        sink.put("/hil/cycle", {"seq": seq, "speed_rad_s": seq * 0.1, "setpoint_rad_s": 50.0})
+        sink.put("/can/tx", {"arbitration_id": 0x131, "is_extended_id": False, "dlc": 8,
+                             "data": [seq & 255] * 8, "direction": "tx"})
+        if seq % 100 == 0:
+            print(seq, flush=True)
+        seq += 1
+        next_t += 0.001
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    """
+)
+
+
+def _start_producer(tmp_path: Path, flush_s: float) -> tuple[subprocess.Popen, Path, int]:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", PRODUCER, str(tmp_path), str(flush_s)],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    path, writer_pid = proc.stdout.readline().split()
+    while int(proc.stdout.readline()) < 1000:  # about a second of records
+        pass
+    return proc, Path(path), int(writer_pid)
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return True
+    return state in ("Z", "X")
+
+
+def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
+    flush_s = 0.2
+    proc, path, writer_pid = _start_producer(tmp_path, flush_s)
+    t_kill = time.time_ns()
+    os.killpg(proc.pid, signal.SIGKILL)  # the daemon's process group: producer and writer
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while not _gone(writer_pid):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert not mcaplog.is_complete(path)
+    with pytest.raises(Exception), open(path, "rb") as f:  # noqa: B017 - unreadable as it is
+        list(make_reader(f).iter_messages())
+    r = subprocess.run(
+        [sys.executable, "-m", "hil", "log", "recover", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    out = mcaplog.recovered_path(path)
+    assert out.exists() and "unfinished" in r.stdout and "lost" in r.stdout
+    chans, raw, meta = read_raw(out)  # a valid, finished MCAP
+    seqs = [rec["seq"] for rec in raw["/hil/cycle"]]
+    assert seqs == list(range(len(seqs))) and len(seqs) >= 500
+    assert len(raw["/can/tx"]) in (len(seqs), len(seqs) - 1)
+    with open(out, "rb") as f:
+        last = max(m.log_time for _s, _c, m in make_reader(f).iter_messages())
+    lost_s = (t_kill - last) / 1e9
+    assert lost_s <= 0.5, f"lost {lost_s:.3f} s of records with a {flush_s} s flush interval"
+    assert "hil.recovered" in {m.name for m in meta}
+    # the project's reader opens the killed file itself through the same path
+    assert [r["seq"] for r in mcaplog.read_records(path, "/hil/cycle")] == seqs
+
+
+def test_writer_finishes_the_file_when_the_producer_is_killed(tmp_path: Path) -> None:
+    proc, path, writer_pid = _start_producer(tmp_path, 0.5)
+    proc.send_signal(signal.SIGKILL)  # the producer only: the writer sees its socket close
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 30
+    while not _gone(writer_pid):
+        assert time.monotonic() < deadline, "writer did not finish after its producer died"
+        time.sleep(0.02)
+    assert mcaplog.is_complete(path)
+    chans, raw, meta = read_raw(path)
+    seqs = [rec["seq"] for rec in raw["/hil/cycle"]]
+    assert seqs == list(range(len(seqs))) and len(seqs) >= 1000
+    close = {m.name: m.metadata for m in meta}["hil.log_close"]
+    assert close["close_reason"] == "parent gone"
+
+
+def test_close_after_the_writer_was_killed_reports_an_unfinished_file(tmp_path: Path) -> None:
+    sink = mcaplog.open_sink(tmp_path, FAST)
+    for i in range(200):
+        sink.put("/hil/cycle", cycle(i))
+    deadline = time.monotonic() + 10
+    while sink.queued:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    time.sleep(0.3)  # > flush interval: the chunk is on disk
+    os.kill(sink.pid, signal.SIGKILL)
+    result = sink.close()
+    assert not result.complete and result.error
+    assert [r["seq"] for r in mcaplog.read_records(sink.path, "/hil/cycle")] == list(range(200))
+
+
+def _small_log(tmp_path: Path) -> Path:
+    """300 cycles and plant states in many small lz4 chunks."""
+    path = tmp_path / "small.mcap"
+    with open(path, "xb") as f:
+        mf = McapFile(f, compression="lz4", chunk_size=2000, metadata={"hil": {"x": "y"}})
+        for i in range(300):
+            mf.write("/hil/cycle", cycle(i), 1_000_000 * i)
+            mf.write("/plant/state", {"seq": i, "plant_time_s": i * 1e-3}, 1_000_000 * i)
+        mf.finish()
+    return path
+
+
+def test_reader_and_recover_handle_a_file_cut_anywhere(tmp_path: Path) -> None:
+    path = _small_log(tmp_path)
+    data = path.read_bytes()
+    full = mcaplog.read_records(path, "/hil/cycle")
+    assert len(full) == 300
+    previous = -1
+    for i, cut in enumerate(np.linspace(0, len(data) - 1, 37).astype(int)):
+        part = tmp_path / f"cut{i}.mcap"
+        part.write_bytes(data[:cut])
+        if cut < 8:
+            with pytest.raises(ValueError):
+                list(mcaplog.LogReader(part).messages())
+            continue
+        got = mcaplog.read_records(part, "/hil/cycle")
+        assert got == full[: len(got)]  # a prefix, never garbage
+        assert len(got) >= previous
+        previous = len(got)
+        report = mcaplog.recover(part)
+        assert not report.complete and report.lost_bytes >= 0
+        again = mcaplog.read_records(mcaplog.recovered_path(part), "/hil/cycle")
+        assert again == got and mcaplog.is_complete(mcaplog.recovered_path(part))
+    assert previous > 250  # the last cut loses only the final bytes
+
+
+def test_log_file_names_never_overwrite(tmp_path: Path) -> None:
+    a = mcaplog.open_sink(tmp_path, FAST, run_name="same", writer="inline")
+    b = mcaplog.open_sink(tmp_path, FAST, run_name="same", writer="inline")
+    a.close()
+    b.close()
+    assert a.path != b.path and a.path.exists() and b.path.exists()
+    with pytest.raises(ConfigError, match="never overwritten"):
+        mcaplog.open_sink(a.path, FAST)
+    assert mcaplog.LogReader(a.path).complete
+
+
+def test_free_disk_check_refuses_a_run_that_cannot_fit(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="MB free"):
+        mcaplog.open_sink(tmp_path / "d", FAST, duration_s=1e12)
+    assert not (tmp_path / "d").exists() or not any((tmp_path / "d").iterdir())
+    need = mcaplog.check_free_space(tmp_path, 3600.0)
+    assert need == mcaplog.expected_log_bytes(3600.0)
+    assert mcaplog.expected_log_bytes(10, frames=False) < mcaplog.expected_log_bytes(10)
+
+
+def test_disabled_logging_writes_nothing(tmp_path: Path) -> None:
+    sink = mcaplog.open_sink(tmp_path, LoggingConfig(enabled=False))
+    assert sink.put("/hil/cycle", cycle(0)) and sink.path is None
+    sink.close()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_events_have_the_foxglove_log_shape() -> None:
+    e = schemas.event("warning", "late", name="hil.loop", time_ns=1_500_000_000_123, line=7)
+    assert e["timestamp"] == {"sec": 1500, "nsec": 123} and e["level"] == 3
+    assert schemas.validate(e, schemas.FOXGLOVE_LOG) == []
+    assert schemas.validate({**e, "level": 9}, schemas.FOXGLOVE_LOG)
+    assert schemas.validate({**e, "message": 3}, schemas.FOXGLOVE_LOG)
+    with pytest.raises(KeyError):
+        schemas.event("loud", "x")
+
+
+def _hil(capsys: pytest.CaptureFixture, *args: str) -> subprocess.CompletedProcess:
+    """The real `hil` CLI entry point, in this process (interpreter start-up is slow here)."""
+    capsys.readouterr()
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, out, err)
+
+
+def test_hil_log_info_reports_channels_counts_and_gaps(tmp_path: Path, capsys) -> None:
+    with mcaplog.open_sink(tmp_path / "g.mcap", FAST, writer="inline") as sink:
+        for i in [*range(100), *range(105, 200)]:
+            sink.put("/hil/cycle", cycle(i), log_time_ns=1_000_000 * i)
+        sink.put("/hil/events", schemas.event("info", "x"), log_time_ns=0)
+    r = _hil(capsys, "log", "info", str(sink.path))
+    assert r.returncode == 0, r.stderr
+    assert "/hil/cycle" in r.stdout and "195" in r.stdout and "foxglove.Log" in r.stdout
+    assert "5 seq missing" in r.stdout and "seq 100..104" in r.stdout
+    info = json.loads(_hil(capsys, "log", "info", "--json", str(sink.path)).stdout)
+    cyc = next(c for c in info["channels"] if c["topic"] == "/hil/cycle")
+    assert cyc["count"] == 195 and cyc["seq_missing"] == 5 and cyc["time_gap_count"] == 1
+    assert abs(info["duration_s"] - 0.199) < 1e-9
+    assert _hil(capsys, "log", "info", str(tmp_path / "missing.mcap")).returncode == 2
+
+
+def test_hil_log_recover_refuses_to_overwrite(tmp_path: Path, capsys) -> None:
+    path = _small_log(tmp_path)
+    (tmp_path / "cut.mcap").write_bytes(path.read_bytes()[:-100])
+    assert _hil(capsys, "log", "recover", str(tmp_path / "cut.mcap")).returncode == 0
+    r = _hil(capsys, "log", "recover", str(tmp_path / "cut.mcap"))
+    assert r.returncode == 2 and "exists" in r.stderr
+    r = _hil(
+        capsys,
+        "log",
+        "recover",
+        str(tmp_path / "cut.mcap"),
+        "-o",
+        str(tmp_path / "o.mcap"),
+        "--json",
+    )
+    assert r.returncode == 0 and json.loads(r.stdout)["messages"]["/hil/cycle"] == 300
