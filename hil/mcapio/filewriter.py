@@ -125,10 +125,12 @@ class McapFile:
             return
         self._writer.finish()
         self._stream.flush()
+        self._final_bytes = self._stream.tell()
         self.finished = True
 
     def tell(self) -> int:
-        return self._stream.tell()
+        """Bytes written so far (the file's size once finished, even after its stream closed)."""
+        return self._final_bytes if self.finished else self._stream.tell()
 
 
 def _meta_str(v: Any) -> str:
