@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
 
 from hil import mcaplog
 from hil.cli import main
@@ -113,6 +115,16 @@ def read_raw(path: Path) -> tuple[dict, dict[str, list[dict]], list]:
         for _s, ch, msg in reader.iter_messages(log_time_order=False):
             raw.setdefault(ch.topic, []).append(json.loads(msg.data))
         meta = list(reader.iter_metadata())
+        # the summary agrees with the data; the message indexes and CRCs check out
+        stats = summary.statistics
+        assert stats.message_count == sum(map(len, raw.values()))
+        for cid, ch in summary.channels.items():
+            assert stats.channel_message_counts.get(cid, 0) == len(raw.get(ch.topic, []))
+        in_time_order = [m.log_time for _s, _c, m in reader.iter_messages(log_time_order=True)]
+        assert in_time_order == sorted(in_time_order) and len(in_time_order) == stats.message_count
+    with open(path, "rb") as f:
+        streamed = StreamReader(f, validate_crcs=True).records
+        assert sum(isinstance(r, Message) for r in streamed) == stats.message_count
     return chans, raw, meta
 
 

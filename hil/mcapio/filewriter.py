@@ -11,15 +11,9 @@ import json
 import time
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
-
 from hil.mcapio import schemas
+from hil.mcapio.mcapwriter import LeanWriter
 
-COMPRESSION = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-}
 PROFILE = ""  # plain JSON/jsonschema file, no ROS profile
 LIBRARY = "hil-fo mcaplog"
 #: A chunk also closes when it grows past this many uncompressed bytes.
@@ -44,7 +38,7 @@ class McapFile:
         metadata: dict[str, dict[str, str]] | None = None,
     ) -> None:
         self._stream = stream
-        self._writer = Writer(stream, chunk_size=chunk_size, compression=COMPRESSION[compression])
+        self._writer = LeanWriter(stream, chunk_size=chunk_size, compression=compression)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
         self.flush_interval_s = flush_interval_s
@@ -84,11 +78,11 @@ class McapFile:
         cid = self._channels.get(topic) or self.channel(topic)
         n = self.counts[topic]
         self._writer.add_message(
-            channel_id=cid,
-            log_time=log_time_ns,
-            data=data,
-            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-            sequence=n & 0xFFFFFFFF,
+            cid,
+            log_time_ns,
+            data,
+            log_time_ns if publish_time_ns is None else publish_time_ns,
+            n & 0xFFFFFFFF,
         )
         self.counts[topic] = n + 1
         if self._oldest_unflushed is None:
@@ -124,13 +118,12 @@ class McapFile:
         if self.finished:
             return
         self._writer.finish()
-        self._stream.flush()
-        self._final_bytes = self._stream.tell()
+        self._final_bytes = self._writer.tell()
         self.finished = True
 
     def tell(self) -> int:
         """Bytes written so far (the file's size once finished, even after its stream closed)."""
-        return self._final_bytes if self.finished else self._stream.tell()
+        return self._final_bytes if self.finished else self._writer.tell()
 
 
 def _meta_str(v: Any) -> str:

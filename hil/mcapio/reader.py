@@ -179,7 +179,7 @@ def salvage(path: str | Path, report: SalvageReport | None = None) -> Iterator[o
                 report.chunks_ok += 1
                 yield from _messages(inner, report)
             else:
-                yield rec
+                yield from _messages([rec], report)
         else:
             if pos < size:
                 report.torn_record = "record header"

@@ -246,7 +246,24 @@ def event(
 
 # --- JSON with non-finite numbers ------------------------------------------------------
 
-_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode
+
+def _no_default(o: object) -> None:
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+try:  # the C encoder made once: json.dumps builds it per call (~0.6 us of 7.8 us)
+    from json.encoder import c_make_encoder, encode_basestring
+
+    _C_ENCODER = c_make_encoder(
+        None, _no_default, encode_basestring, None, ":", ",", False, False, False
+    )
+except ImportError:  # pure-Python json (other interpreters)
+    _C_ENCODER = None
+_SLOW_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode
+
+
+def _ENCODE(obj: object) -> str:  # noqa: N802
+    return "".join(_C_ENCODER(obj, 0)) if _C_ENCODER is not None else _SLOW_ENCODE(obj)
 
 
 def _nonfinite_name(x: float) -> str:

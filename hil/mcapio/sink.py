@@ -37,8 +37,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("hil.mcaplog")
 
-#: Ring bytes per queued record the config's queue_size allows (records average ~0.4 kB).
-RING_BYTES_PER_RECORD = 256
+#: Ring bytes per queued record (a pickled 25-field cycle record is ~0.53 kB, a frame ~0.25 kB).
+RING_BYTES_PER_RECORD = 640
 MIN_RING_BYTES = 1 << 20
 WRITER_START_TIMEOUT_S = 60.0
 WRITER_CLOSE_TIMEOUT_S = 120.0

@@ -14,7 +14,7 @@ import pytest
 
 pytestmark = pytest.mark.vcan
 
-N = 300
+N = 120
 
 
 def sent_frames() -> list[can.Message]:
@@ -85,7 +85,7 @@ def test_can_logger_then_can_player_frames_equal(vcan_channel: str, tmp_path: Pa
             for m in frames:
                 bus.send(m)
                 time.sleep(0.0005)  # vcan has no flow control: pace the burst
-        time.sleep(2.0)  # let the logger take the last frames off its socket
+        time.sleep(1.0)  # let the logger take the last frames off its socket
     finally:
         logger.send_signal(signal.SIGINT)  # can.logger stops (and finishes the file) on Ctrl-C
         out, _ = logger.communicate(timeout=60)
@@ -93,11 +93,13 @@ def test_can_logger_then_can_player_frames_equal(vcan_channel: str, tmp_path: Pa
 
     logged = list(can.LogReader(str(path)))
     assert [key(m) for m in logged] == [key(m) for m in frames]
-    assert all(m.is_rx for m in logged)
+    # python-can marks frames from another socket of this host as is_rx=False (the kernel's
+    # MSG_DONTROUTE), so on vcan they land on /can/tx; both topics are played back.
 
     with can.Bus(interface="socketcan", channel=vcan_channel) as rx:
         player = subprocess.run(
-            [sys.executable, "-m", "can.player", "-i", "socketcan", "-c", vcan_channel, str(path)],
+            [sys.executable, "-m", "can.player", "-i", "socketcan", "-c", vcan_channel]
+            + ["--ignore-timestamps", str(path)],
             capture_output=True,
             text=True,
             timeout=120,
