@@ -288,8 +288,11 @@ class ConstantCostOperator:
             n_tail = PRIME_LENGTH - 1 - self.exact_terms  # the block ages: j <= P-1 at n-1
         if r.size == 0 or n_tail <= 0:
             return np.zeros(r.size)
+        # sum_{i<n_tail} r^i through expm1: r is within 1e-10 of 1 for the slowest rates,
+        # where (1 - r^m)/(1 - r) loses six digits, and the fitted weights are large
         with np.errstate(divide="ignore", invalid="ignore"):
-            geo = np.where(r < 1.0, (1.0 - r**n_tail) / (1.0 - r), float(n_tail))
+            lr = np.log(r)
+            geo = np.where(r < 1.0, np.expm1(n_tail * lr) / np.expm1(lr), float(n_tail))
         return x * geo
 
     def reset(self) -> None:
