@@ -446,3 +446,17 @@ def test_hil_log_recover_refuses_to_overwrite(tmp_path: Path, capsys) -> None:
         "--json",
     )
     assert r.returncode == 0 and json.loads(r.stdout)["messages"]["/hil/cycle"] == 300
+
+
+def test_a_forked_child_does_not_write_into_the_parents_ring(tmp_path: Path) -> None:
+    sink = mcaplog.open_sink(tmp_path, FAST)
+    sink.put("/hil/cycle", cycle(0))
+    pid = os.fork()
+    if pid == 0:  # the child: its puts are refused, its exit must not end the parent's log
+        ok = sink.put("/hil/cycle", cycle(99)) is False and not sink.close().complete
+        os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert sink.put("/hil/cycle", cycle(1))
+    assert sink.close().complete
+    assert [r["seq"] for r in mcaplog.read_records(sink.path, "/hil/cycle")] == [0, 1]

@@ -15,6 +15,7 @@ A record is a JSON-able dict (numpy scalars are accepted); the sink copies it at
 from __future__ import annotations
 
 import collections
+import functools
 import json
 import logging
 import os
@@ -24,6 +25,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -152,6 +154,7 @@ class ProcessSink(Sink):
         self._buffer = b""
         self._wait_line(WRITER_START_TIMEOUT_S, "start")
         self.put = self._ring_put  # type: ignore[method-assign]
+        os.register_at_fork(after_in_child=functools.partial(_detach_in_child, weakref.ref(self)))
 
     @property
     def pid(self) -> int:
@@ -231,6 +234,18 @@ class ProcessSink(Sink):
         if error:
             log.warning("MCAP log %s is unfinished (%s); `hil log recover` it", self.path, error)
         return self._result
+
+
+def _detach_in_child(ref: weakref.ref) -> None:
+    """A fork of the producer must not write into the ring (one producer only) nor hold the
+    control socket open (the writer sees the producer's death as that socket's EOF)."""
+    sink = ref()
+    if sink is None or sink._result is not None:
+        return
+    sink._sock.close()
+    sink._result = SinkResult(sink.path, False, error="forked child: not the producer")
+    if "put" in sink.__dict__:
+        del sink.put
 
 
 class ThreadSink(Sink):
