@@ -263,7 +263,11 @@ class RigBus:
         )
 
     def _note_drops(self, total: int, timestamp: float) -> None:
-        """SO_RXQ_OVFL carries the socket's running count of frames the kernel dropped."""
+        """SO_RXQ_OVFL: the socket's running count of frames the kernel dropped.
+
+        The kernel attaches it to frames queued after the drops, so a burst of drops shows
+        up with the next frame that gets through, not while the queue is still full.
+        """
         new = (total - self._last_drops) & 0xFFFFFFFF
         if new:
             self._last_drops = total

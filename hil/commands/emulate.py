@@ -172,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
                 flush=True,
             )
+        cpu0, wall0 = time.process_time(), time.monotonic()
         try:
             serve(
                 bus,
@@ -181,7 +182,13 @@ def run(args: argparse.Namespace) -> int:
         except BusLost as exc:
             print(f"hil emulate: {exc}", file=sys.stderr)
             status = 1
-        counters = {**emulator.counters(), "bus": dict(bus.stats), "boot_counter": boot}
+        counters = {
+            **emulator.counters(),
+            "bus": dict(bus.stats),
+            "boot_counter": boot,
+            "serve_cpu_s": time.process_time() - cpu0,
+            "serve_wall_s": time.monotonic() - wall0,
+        }
         if args.stats_json:
             Path(args.stats_json).write_text(json.dumps(counters, indent=1))
         if not args.quiet:
