@@ -184,23 +184,26 @@ class Emulator:
     def handle(self, msg: can.Message, now: float | None = None) -> list[can.Message]:
         """Frames to send in answer to one received frame (malformed frames: counted, none)."""
         now = self.clock() if now is None else now
-        out = self.poll(now)
+        out = self._watchdogs(now)  # a deadline that passed before this frame trips first
         decoded = self.decoder.decode(msg)
-        if decoded is None:
-            return out
-        name, values = decoded
-        if name == SYNC:
-            out.append(self._on_sync(int(values["seq"]), now))
-        elif name == COMMAND:
-            out.extend(self._on_command(values, now))
-        elif name == DAEMON_HEARTBEAT:
-            self.booted = False
-            self.stats["daemon_heartbeats"] += 1
+        if decoded is not None:
+            name, values = decoded
+            if name == SYNC:
+                out.append(self._on_sync(int(values["seq"]), now))
+            elif name == COMMAND:
+                out.extend(self._on_command(values, now))
+            elif name == DAEMON_HEARTBEAT:
+                self.booted = False
+                self.stats["daemon_heartbeats"] += 1
+        out.extend(self._heartbeat_due(now))  # after the answer: ENCODER goes out first
         return out
 
     def poll(self, now: float | None = None) -> list[can.Message]:
         """Watchdogs and the periodic HEARTBEAT; returns frames to send."""
         now = self.clock() if now is None else now
+        return self._watchdogs(now) + self._heartbeat_due(now)
+
+    def _watchdogs(self, now: float) -> list[can.Message]:
         out: list[can.Message] = []
         s = self.settings
         if not self.fault:
@@ -210,13 +213,17 @@ class Emulator:
             elif self._last_sync_mono is not None and now - self._last_sync_mono > s.sync_timeout_s:
                 self.sync_lost = True
                 out.append(self._trip("sync_timeout", now))
-        if now >= self._next_heartbeat:
-            out.append(self._heartbeat(self.heartbeat_state))
-            self._boot_heartbeat_sent = True
-            self._next_heartbeat = max(self._next_heartbeat + s.heartbeat_period_s, now)
-            if self._next_heartbeat <= now:
-                self._next_heartbeat = now + s.heartbeat_period_s
         return out
+
+    def _heartbeat_due(self, now: float) -> list[can.Message]:
+        if now < self._next_heartbeat:
+            return []
+        frame = self._heartbeat(self.heartbeat_state)
+        self._boot_heartbeat_sent = True
+        self._next_heartbeat += self.settings.heartbeat_period_s
+        if self._next_heartbeat <= now:  # late: no catch-up burst
+            self._next_heartbeat = now + self.settings.heartbeat_period_s
+        return [frame]
 
     @property
     def heartbeat_state(self) -> str:
