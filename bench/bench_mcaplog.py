@@ -117,59 +117,69 @@ def bench_put(tmp: Path, rng: np.random.Generator) -> list[Comparison]:
     return out
 
 
-def _loop(
-    sink, n: int, rng: np.random.Generator, per_cycle: int = 3
-) -> tuple[np.ndarray, np.ndarray]:
-    """A 1 kHz loop: sleep to the absolute deadline, put the cycle's records. Lateness, put cost."""
+def _loop(sink, n: int, rng: np.random.Generator, speedup: int) -> tuple[np.ndarray, np.ndarray]:
+    """A 1 kHz loop: sleep to the absolute deadline, then put ``speedup`` cycles' records
+    (cycle + rx + tx each; speedup 10 is a 10x real-time sim's load). Lateness, put cost (ns)."""
     recs = [cycle_record(i, rng) for i in range(500)]
     frames = [frame_records(i, rng) for i in range(500)]
     late = np.empty(n, dtype=np.int64)
     cost = np.empty(n, dtype=np.int64)
     clock = time.perf_counter_ns
-    deadline = clock() + 10_000_000
+    period = int(PERIOD_S * 1e9)
+    deadline = clock() + 10 * period
+    put = sink.put
     for k in range(n):
-        while True:
-            left = deadline - clock()
-            if left <= 0:
-                break
+        while (left := deadline - clock()) > 0:
             time.sleep(left / 1e9)
         t0 = clock()
         late[k] = t0 - deadline
-        sink.put("/hil/cycle", recs[k % 500])
-        if per_cycle > 1:
-            rx, tx = frames[k % 500]
-            sink.put("/can/rx", rx)
-            sink.put("/can/tx", tx)
+        for j in range(speedup):
+            i = (k * speedup + j) % 500
+            put("/hil/cycle", recs[i])
+            rx, tx = frames[i]
+            put("/can/rx", rx)
+            put("/can/tx", tx)
         cost[k] = clock() - t0
-        deadline += int(PERIOD_S * 1e9)
-        if clock() > deadline:  # overrun: skip missed deadlines, no catch-up burst
-            deadline += ((clock() - deadline) // int(PERIOD_S * 1e9) + 1) * int(PERIOD_S * 1e9)
+        deadline += period
+        now = clock()
+        if now > deadline:  # overrun: skip missed deadlines, no catch-up burst
+            deadline += ((now - deadline) // period + 1) * period
     return late, cost
 
 
-def bench_loop(tmp: Path, rng: np.random.Generator, switch_s: float, n: int) -> list[Comparison]:
-    """Wake lateness of a 1 kHz loop putting 3 records/cycle, per writer; baseline inline."""
+def bench_loop(
+    tmp: Path, rng: np.random.Generator, switch_s: float, n: int, speedup: int
+) -> list[Comparison]:
+    """Wake lateness of a 1 kHz loop, per writer; baseline: writing inline in the loop."""
     old = sys.getswitchinterval()
     sys.setswitchinterval(switch_s)
     try:
         res: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for kind in ("inline", "thread", "process"):
             sink = open_sink(tmp, _cfg(), run_name=f"loop_{kind}", writer=kind)
-            res[kind] = _loop(sink, n, rng)
-            sink.close()
+            res[kind] = _loop(sink, n, rng, speedup)
+            r = sink.close()
+            res[kind + "_dropped"] = r.dropped  # type: ignore[assignment]
     finally:
         sys.setswitchinterval(old)
-    tag = f"switch {switch_s * 1e3:g} ms"
+    tag = f"{3 * speedup} rec/cycle, switch {switch_s * 1e3:g} ms"
     out = []
     for kind in ("thread", "process"):
         c = Comparison(
-            Stats.from_ns(f"1 kHz lateness, {kind} writer, {tag}", res[kind][0]),
-            Stats.from_ns(f"1 kHz lateness, inline writes, {tag}", res["inline"][0]),
+            Stats.from_ns(f"lateness, {kind} writer, {tag}", res[kind][0]),
+            Stats.from_ns(f"lateness, inline writes, {tag}", res["inline"][0]),
         )
-        c.extra["put cost per cycle (3 records) median/p99 us"] = (
-            f"{kind}: {np.median(res[kind][1]) / 1e3:.1f}/{np.percentile(res[kind][1], 99) / 1e3:.1f}; "
-            f"inline: {np.median(res['inline'][1]) / 1e3:.1f}/{np.percentile(res['inline'][1], 99) / 1e3:.1f}"
+        pc, pi = res[kind][1] / 1e3, res["inline"][1] / 1e3
+        c.extra[f"put cost per cycle ({3 * speedup} records) median/p99 us"] = (
+            f"{kind}: {np.median(pc):.1f}/{np.percentile(pc, 99):.1f}; "
+            f"inline: {np.median(pi):.1f}/{np.percentile(pi, 99):.1f}"
         )
+        late = res[kind][0] / 1e3
+        c.extra["cycles woken > 500 us / > 1 ms late"] = (
+            f"{kind}: {(late > 500).sum()}/{(late > 1000).sum()}; inline: "
+            f"{(res['inline'][0] > 500e3).sum()}/{(res['inline'][0] > 1e6).sum()} of {n}"
+        )
+        c.extra["dropped"] = res[kind + "_dropped"]
         out.append(c)
     return out
 
@@ -244,8 +254,9 @@ def main() -> None:
         tmp = Path(d)
         comps = []
         comps += bench_put(tmp, rng)
-        comps += bench_loop(tmp, rng, 0.005, 2000)
-        comps += bench_loop(tmp, rng, 0.0001, 2000)
+        for speedup in (1, 10):
+            for switch_s in (0.005, 0.0001):
+                comps += bench_loop(tmp, rng, switch_s, 1500, speedup)
         comps.append(bench_throughput(tmp, rng, 100_000))
         comps.append(bench_size(tmp, rng, 10.0))
     report("mcaplog", comps)

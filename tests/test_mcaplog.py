@@ -460,3 +460,22 @@ def test_a_forked_child_does_not_write_into_the_parents_ring(tmp_path: Path) -> 
     assert sink.put("/hil/cycle", cycle(1))
     assert sink.close().complete
     assert [r["seq"] for r in mcaplog.read_records(sink.path, "/hil/cycle")] == [0, 1]
+
+
+class Odd:
+    """Picklable, but not JSON."""
+
+    def __repr__(self) -> str:
+        return "<odd>"
+
+
+def test_odd_values_never_kill_the_writer(tmp_path: Path) -> None:
+    with mcaplog.open_sink(tmp_path, FAST) as sink:
+        assert sink.put("/hil/cycle", {"seq": 1, "obj": Odd(), "b": b"\x01\x02"})
+        assert sink.put("/hil/cycle", {"seq": 2, "big": 1 << 80})
+        assert not sink.put("/hil/cycle", {"seq": 3, "fn": lambda: 0})  # unpicklable: refused
+    assert mcaplog.read_records(sink.path, "/hil/cycle") == [
+        {"seq": 1, "obj": "<odd>", "b": [1, 2]},
+        {"seq": 2, "big": 1 << 80},
+    ]
+    assert sink.dropped == 1

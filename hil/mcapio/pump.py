@@ -7,6 +7,7 @@ into a /hil/events warning (never silent).
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Callable
 
@@ -26,10 +27,26 @@ class Pump:
         self.reported_dropped = 0
         self._last_report = 0.0
         self.written = 0
+        self.bad_records = 0  # records that could not be serialised (reported as events)
 
     def handle(self, item: object) -> None:
-        topic, log_time_ns, record = item  # type: ignore[misc]
-        self.mf.write(topic, record, log_time_ns)
+        try:
+            topic, log_time_ns, record = item  # type: ignore[misc]
+            self.mf.write(topic, record, log_time_ns)
+        except (TypeError, ValueError, OverflowError, struct.error) as exc:
+            self.bad_records += 1
+            t = time.time_ns()
+            self.mf.write(
+                EVENTS_TOPIC,
+                schemas.event(
+                    "error",
+                    f"log record not written: {type(exc).__name__}: {exc}",
+                    name=EVENT_NAME,
+                    time_ns=t,
+                ),
+                t,
+            )
+            return
         self.written += 1
 
     def report_drops(self, force: bool = False) -> None:
@@ -67,6 +84,7 @@ class Pump:
         summary = {
             "records_written": self.written,
             "dropped": self._dropped(),
+            "bad_records": self.bad_records,
             "counts": dict(self.mf.counts),
             "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             **(extra or {}),

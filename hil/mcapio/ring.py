@@ -54,16 +54,19 @@ class Ring:
 
     # --- producer ----------------------------------------------------------------------
     def put(self, item: object) -> bool:
-        """Queue ``item`` (pickled); False (and a counted drop) when full."""
-        payload = _dumps(item, _PROTOCOL)
+        """Queue ``item`` (pickled); False (and a counted drop) when full or unpicklable."""
+        try:
+            payload = _dumps(item, _PROTOCOL)
+        except Exception:  # a log record must never raise into the control loop
+            self._count_drop()
+            return False
         n = len(payload)
         size = n + 8
         buf = self._buf
         rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
         wpos = self._wpos
         if wpos + size - rpos > self.capacity or self._wcount - rcount >= self.max_records:
-            self._dropped += 1
-            _U64.pack_into(buf, _OFF_DROPPED, self._dropped)
+            self._count_drop()
             return False
         cap = self.capacity
         start = wpos % cap
@@ -81,6 +84,10 @@ class Ring:
         self._wcount += 1
         _PRODUCER.pack_into(buf, 0, self._wpos, self._wcount, self._dropped)
         return True
+
+    def _count_drop(self) -> None:
+        self._dropped += 1
+        _U64.pack_into(self._buf, _OFF_DROPPED, self._dropped)
 
     @property
     def dropped(self) -> int:

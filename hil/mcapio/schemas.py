@@ -260,6 +260,9 @@ try:  # the C encoder made once: json.dumps builds it per call (~0.6 us of 7.8 u
 except ImportError:  # pure-Python json (other interpreters)
     _C_ENCODER = None
 _SLOW_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode
+_LAST_RESORT = json.JSONEncoder(
+    separators=(",", ":"), allow_nan=False, ensure_ascii=False, default=repr
+).encode
 
 
 def _ENCODE(obj: object) -> str:  # noqa: N802
@@ -306,7 +309,10 @@ def encode(record: dict) -> bytes:
     clean = _sanitise(_to_plain(record), "", found)
     if found:
         clean["nonfinite"] = {**clean.get("nonfinite", {}), **found}
-    return _ENCODE(clean).encode()
+    try:
+        return _ENCODE(clean).encode()
+    except TypeError:  # an object JSON cannot represent: keep its repr rather than lose the record
+        return _LAST_RESORT(clean).encode()
 
 
 _PARSE_NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
