@@ -19,6 +19,8 @@ import numpy as np
 from bench.harness import Comparison, Stats, compare, report
 from hil.config import LoggingConfig
 from hil.mcapio import schemas
+from hil.mcapio.filewriter import McapFile
+from hil.mcapio.meta import run_metadata
 from hil.mcapio.sink import open_sink
 
 PERIOD_S = 0.001
@@ -214,22 +216,30 @@ def bench_throughput(tmp: Path, rng: np.random.Generator, n: int) -> Comparison:
 
 
 def bench_size(tmp: Path, rng: np.random.Generator, seconds: float) -> Comparison:
-    """File bytes per hour at 1 kHz: cycle + rx + tx frames, and cycles alone, per compression."""
+    """File bytes per hour at 1 kHz: cycle + rx + tx frames, and cycles alone, per compression
+    (chunks of 0.5 s, as the flush interval makes them)."""
     n = int(seconds / PERIOD_S)
     recs = [cycle_record(i, rng) for i in range(n)]
     frames = [frame_records(i, rng) for i in range(n)]
     sizes: dict[str, float] = {}
+    per_chunk = int(0.5 / PERIOD_S)  # a running daemon closes a chunk every 0.5 s
     for comp in ("zstd", "lz4", "none"):
         for with_frames in (True, False):
-            sink = open_sink(tmp, _cfg(compression=comp), run_name="size", writer="inline")
-            for i in range(n):
-                t = 1_765_500_000_000_000_000 + i * 1_000_000
-                sink.put("/hil/cycle", recs[i], t)
-                if with_frames:
-                    sink.put("/can/rx", frames[i][0], t)
-                    sink.put("/can/tx", frames[i][1], t)
-            r = sink.close()
-            sizes[f"{comp}{'+frames' if with_frames else ''}"] = r.bytes / seconds * 3600
+            path = tmp / f"size_{comp}_{with_frames}.mcap"
+            with open(path, "xb") as f:
+                mf = McapFile(f, compression=comp, metadata={"hil": run_metadata()})
+                for i in range(n):
+                    t = 1_765_500_000_000_000_000 + i * 1_000_000
+                    mf.write("/hil/cycle", recs[i], t)
+                    if with_frames:
+                        mf.write("/can/rx", frames[i][0], t)
+                        mf.write("/can/tx", frames[i][1], t)
+                    if i % per_chunk == per_chunk - 1:
+                        mf.flush()
+                mf.finish()
+            sizes[f"{comp}{'+frames' if with_frames else ''}"] = (
+                path.stat().st_size / seconds * 3600
+            )
     json_us = []
     rec = recs[0]
     for _ in range(5000):

@@ -45,10 +45,10 @@ MIN_RING_BYTES = 1 << 20
 WRITER_START_TIMEOUT_S = 60.0
 WRITER_CLOSE_TIMEOUT_S = 120.0
 
-#: Compressed bytes per 1 kHz cycle, measured by bench/bench_mcaplog.py (zstd, 1 MiB
+#: Compressed bytes per cycle, measured by bench/bench_mcaplog.py (zstd, noisy values,
 #: chunks of 0.5 s): cycle record + /can/rx + /can/tx, and the cycle record alone.
-BYTES_PER_CYCLE_WITH_FRAMES = 160
-BYTES_PER_CYCLE_NO_FRAMES = 110
+BYTES_PER_CYCLE_WITH_FRAMES = 260
+BYTES_PER_CYCLE_NO_FRAMES = 160
 #: Safety factor on the estimate (other compression, noisier data).
 SPACE_MARGIN = 2.0
 
