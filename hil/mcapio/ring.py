@@ -17,6 +17,7 @@ import mmap
 import os
 import pickle
 import struct
+import time
 import zlib
 from collections.abc import Callable
 
@@ -29,6 +30,7 @@ _OFF_DROPPED = 16
 _OFF_CONSUMER = 64
 _PROTOCOL = 5
 _dumps = pickle.dumps
+_time_ns = time.time_ns
 
 
 def create_memfd(capacity: int) -> int:
@@ -60,6 +62,20 @@ class Ring:
         except Exception:  # a log record must never raise into the control loop
             self._count_drop()
             return False
+        return self._push(payload)
+
+    def put_record(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        """``put((topic, log_time_ns or now, record))`` without the caller's extra call level."""
+        try:
+            payload = _dumps(
+                (topic, _time_ns() if log_time_ns is None else log_time_ns, record), _PROTOCOL
+            )
+        except Exception:
+            self._count_drop()
+            return False
+        return self._push(payload)
+
+    def _push(self, payload: bytes) -> bool:
         n = len(payload)
         size = n + 8
         buf = self._buf

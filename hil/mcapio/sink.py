@@ -153,7 +153,7 @@ class ProcessSink(Sink):
         self._sock = parent
         self._buffer = b""
         self._wait_line(WRITER_START_TIMEOUT_S, "start")
-        self.put = self._ring_put  # type: ignore[method-assign]
+        self.put = self._ring.put_record  # type: ignore[method-assign]
         os.register_at_fork(after_in_child=functools.partial(_detach_in_child, weakref.ref(self)))
 
     @property
@@ -178,11 +178,6 @@ class ProcessSink(Sink):
             self._buffer += chunk
         line, _, self._buffer = self._buffer.partition(b"\n")
         return json.loads(line)
-
-    def _ring_put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
-        return self._ring.put(
-            (topic, time.time_ns() if log_time_ns is None else log_time_ns, record)
-        )
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         self._late_drops += 1  # only reached after close()
