@@ -10,9 +10,13 @@ what the daemon calls once per cycle::
 Law interface (duck-typed):
 
 - ``output(r, y) -> u_unlimited``: advances the law's operators by one sample;
-- ``commit(u, u_unlimited, sat_dir, drive_saturated)``: updates the integral state with
-  anti-windup; ``sat_dir`` is +1 when the command was limited from above (u < u_unlimited),
-  -1 from below, 0 when not limited;
+- ``commit(excess, sat_dir)``: updates the integral state with anti-windup. ``excess`` is
+  u_clamped - u_unlimited (what back-calculation feeds back); ``sat_dir`` is +1 when the
+  command was limited from above by the clamp, the rate limit or the drive's status bit,
+  -1 from below, 0 when not limited. Back-calculation acts on the clamp's excess only: fed
+  the rate limiter's excess with Kt = 1/T it would cancel the proportional action and
+  stall the command at its first rate-limited step; rate limiting and the drive's bit
+  (whose applied value is unknown) use the conditional rule instead;
 - ``integral``: the integral state (command units); ``reset()``;
 - ``initialise(u, r, y)``: states set so that the law, evaluated on (r, y), gives ``u``
   (the bumpless start of a new law from the old one's command);
@@ -129,6 +133,7 @@ class Controller:
             u = self._hi
         elif u < self._lo:
             u = self._lo
+        u_c = u
         du = self._du
         if du is not None:
             if u > u_prev + du:
@@ -136,7 +141,10 @@ class Controller:
             elif u < u_prev - du:
                 u = u_prev - du
         sat_dir = 1 if u < u_un else (-1 if u > u_un else 0)
-        law.commit(u, u_un, sat_dir, drive_saturated)
+        if drive_saturated and sat_dir == 0:
+            # the drive limited the command in force (its value unknown here)
+            sat_dir = 1 if u_prev > 0 else (-1 if u_prev < 0 else 0)
+        law.commit(u_c - u_un, sat_dir)
         self._u_prev = u
         self._last = (setpoint, measurement)
         out.u = u
@@ -230,19 +238,14 @@ class IntegralLaw:
         self._pd = pd
         return self.integral + inc + pd
 
-    def commit(self, u: float, u_un: float, sat_dir: int, drive_saturated: bool) -> None:
+    def commit(self, excess: float, sat_dir: int) -> None:
         inc = self._inc
         method = self._method
-        if drive_saturated and sat_dir == 0:
-            sat_dir = 1 if u > 0 else (-1 if u < 0 else 0)
-            if method == "back_calculation":
-                method = "conditional"
-        if method == "back_calculation":
-            self.integral += inc + self._kt_T * (u - u_un)
-        elif method == "conditional":
-            if sat_dir == 0 or (inc > 0) != (sat_dir > 0):
-                self.integral += inc
-        else:
+        if method == "none" or sat_dir == 0:
+            self.integral += inc
+        elif method == "back_calculation" and excess != 0.0:
+            self.integral += inc + self._kt_T * excess
+        elif (inc > 0) != (sat_dir > 0):  # conditional: only what pulls out of the limit
             self.integral += inc
 
     def initialise(self, u: float, r: float, y: float) -> None:

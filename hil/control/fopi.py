@@ -56,10 +56,11 @@ def make_operator(
 class FopiDirectLaw:
     """Non-split FO-PI: u = Kp*e + F(Ki*e + c), F a realisation of s^-alpha.
 
-    ``c`` is the anti-windup input: back-calculation feeds Kt*(u - u_unlimited) of the
-    previous step (F has feedthrough, so the current excess is known only after its
-    output); conditional integration feeds 0 instead of Ki*e while the previous step was
-    limited in the direction Ki*e pushes. ``integral`` is F's output, the I term.
+    ``c`` is the anti-windup input: back-calculation feeds Kt*(u_clamped - u_unlimited) of
+    the previous step (F has feedthrough, so the current excess is known only after its
+    output); conditional integration (and a rate or drive limit) feeds 0 instead of Ki*e
+    while the previous step was limited in the direction Ki*e pushes. ``integral`` is F's
+    output, the I term.
     """
 
     __slots__ = ("kp", "ki", "op", "integral", "_method", "_kt", "_corr", "_sat_prev")
@@ -95,20 +96,27 @@ class FopiDirectLaw:
         self.integral = self.op.step(v + self._corr)
         return self.kp * e + self.integral
 
-    def commit(self, u: float, u_un: float, sat_dir: int, drive_saturated: bool) -> None:
-        if drive_saturated and sat_dir == 0:
-            sat_dir = 1 if u > 0 else (-1 if u < 0 else 0)
+    def commit(self, excess: float, sat_dir: int) -> None:
+        method = self._method
+        if method == "back_calculation" and excess != 0.0:
+            self._corr = self._kt * excess
+            self._sat_prev = 0
+        elif method == "none":
+            self._corr = 0.0
+            self._sat_prev = 0
+        else:  # conditional, or a rate/drive limit under back-calculation
             self._corr = 0.0
             self._sat_prev = sat_dir
-            return
-        self._sat_prev = sat_dir
-        self._corr = self._kt * (u - u_un) if self._method == "back_calculation" else 0.0
 
     def initialise(self, u: float, r: float, y: float) -> None:
         e = r - y
         target = u - self.kp * e
-        g = self.op.primed_gain
-        self.op.prime(target / g)
+        # history constant at c, then the next input v = Ki e: the output is
+        # g c + d0 (v - c) (g: primed gain, d0: feedthrough); choose c so that it is target
+        g, d0 = self.op.primed_gain, self.op.feedthrough
+        v = self.ki * e
+        c = (target - d0 * v) / (g - d0) if abs(g - d0) > 1e-12 * abs(g) else target / g
+        self.op.prime(c)
         self.integral = target
         self._corr = 0.0
         self._sat_prev = 0

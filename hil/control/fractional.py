@@ -31,6 +31,26 @@ from scipy.special import gamma, gammaln
 #: samples of constant history that :meth:`prime` assumes when the memory is full (L = None)
 PRIME_LENGTH = 1024
 
+#: longest single dot product. OpenBLAS runs a dot product of more than 10 000 elements on
+#: several threads; on a loaded 2-core machine that made one L/T = 10 000 step cost 80 us
+#: instead of 3 us (and 3.5 ms instead of 70 us at 100 000). Shorter blocks stay on one thread.
+DOT_BLOCK = 8192
+
+
+def _blocks(n: int) -> tuple[tuple[int, int], ...]:
+    return tuple((s, min(s + DOT_BLOCK, n)) for s in range(0, n, DOT_BLOCK))
+
+
+def _dot(c: np.ndarray, x: np.ndarray) -> float:
+    """c . x in single-threaded blocks (see DOT_BLOCK)."""
+    n = c.shape[0]
+    if n <= DOT_BLOCK:
+        return float(c.dot(x))
+    acc = 0.0
+    for s, e in _blocks(n):
+        acc += float(c[s:e].dot(x[s:e]))
+    return acc
+
 
 def gl_coefficients(a: float, n: int) -> np.ndarray:
     """c_0 .. c_n of order ``a`` by the recursion of Ma & Hori eq. (17)."""
@@ -74,6 +94,7 @@ class GLOperator:
         "memory",
         "_scale",
         "_coef",
+        "_cblocks",
         "_buf",
         "_m1",
         "_p",
@@ -98,6 +119,7 @@ class GLOperator:
         if memory is not None:
             self._m1 = memory + 1
             self._coef = gl_coefficients(self.a, memory) * self._scale
+            self._cblocks = tuple((s, e, self._coef[s:e]) for s, e in _blocks(self._m1))
             self._buf = np.zeros(2 * self._m1)
         else:
             self._cap = 0
@@ -146,14 +168,20 @@ class GLOperator:
             buf = self._buf
             buf[p] = x
             buf[p + m1] = x
-            return float(self._coef.dot(buf[p : p + m1]))
+            blocks = self._cblocks
+            if len(blocks) == 1:
+                return float(self._coef.dot(buf[p : p + m1]))
+            acc = 0.0
+            for s, e, c in blocks:
+                acc += float(c.dot(buf[p + s : p + e]))
+            return acc
         n = self._n
         if n >= self._cap:
             self._grow(2 * self._cap)
         self._hist[n] = x
         self._n = n + 1
         cap = self._cap
-        return float(self._crev[cap - 1 - n :].dot(self._hist[: n + 1]))
+        return _dot(self._crev[cap - 1 - n :], self._hist[: n + 1])
 
 
 class ConstantCostOperator:

@@ -2,11 +2,14 @@
 
 The :class:`~hil.control.base.Controller` applies, in this order: the law's unlimited
 command ``u_unlimited``; the clamp to [lower, upper]; the rate limit
-(|u_n - u_{n-1}| <= rate * T). The command after both is ``u`` ("u_applied"). The drive's
-own saturation, reported by its status bit, counts as saturation too: its applied value is
-not known here, so while the bit is set the integral state is not moved further in the
-direction of the command in force, whatever the method (a conditional-integration rule on
-top of back-calculation).
+(|u_n - u_{n-1}| <= rate * T). The command after both is ``u`` ("u_applied"), and the
+step reports ``saturated`` when either limited it or the drive's status bit is set.
+
+Back-calculation feeds back the clamp's excess. The rate limit and the drive's own
+saturation (status bit; its applied value is not known here) count as saturation through
+the conditional rule, whatever the method: the integral state does not move further in the
+limited direction. (Feeding the rate limiter's excess back with Kt = 1/T would cancel the
+proportional action every step and stall the command at its first rate-limited value.)
 
 Anti-windup methods:
 

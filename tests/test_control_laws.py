@@ -1,0 +1,329 @@
+"""Control laws in closed loop: PID^k, FO-PI (split and not), integer PI/PID; limits,
+anti-windup, bumpless switching, faults, and property tests of the limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hil.config import CONFIG_DIR, load_config, parse_config
+from hil.control.approx import crone1, fopi_rational
+from hil.control.base import Controller
+from hil.control.design import dulf_gains
+from hil.control.fopi import REALISATIONS, make_fopi
+from hil.control.integer import make_pi, make_pid
+from hil.control.limits import Limits
+from hil.control.pidk import make_pidk
+from hil.controllers import build_controller, switch_controller
+from hil.metrics import step_metrics
+
+T = 1e-3
+K_MOTOR, TAU_MOTOR = 194.0, 0.06025  # Dulf's DC motor
+J_RIGID = 0.007  # Ma & Hori's Jm + Jg + Jl as one rigid body (kg m^2)
+CDM = dict(kp=0.9754, ki=72.178, kd=-0.00278)  # PAPERS.md, eq. (14) corrected
+
+
+def dc_motor_loop(ctrl: Controller, setpoints, y0: float = 0.0):
+    """Exact ZOH discretisation of K/(tau s + 1): y+ = a y + K (1 - a) u."""
+    a = math.exp(-T / TAU_MOTOR)
+    b = K_MOTOR * (1 - a)
+    y = y0
+    ys, us, sat = [], [], []
+    for r in setpoints:
+        o = ctrl.step(r, y)
+        ys.append(y)
+        us.append(o.u)
+        sat.append(o.saturated)
+        y = a * y + b * o.u
+    return np.array(ys), np.array(us), np.array(sat)
+
+
+def rigid_loop(ctrl: Controller, setpoints, y0: float = 0.0):
+    """A rigid body J dw/dt = u, exact for a held torque."""
+    y = y0
+    ys, us, sat = [], [], []
+    for r in setpoints:
+        o = ctrl.step(r, y)
+        ys.append(y)
+        us.append(o.u)
+        sat.append(o.saturated)
+        y += T * o.u / J_RIGID
+    return np.array(ys), np.array(us), np.array(sat)
+
+
+def wide() -> Limits:
+    return Limits.symmetric(1e9, anti_windup="none")
+
+
+# -- PID^k ---------------------------------------------------------------------------------
+
+
+def test_pidk_with_k_1_is_plain_set_point_i_pid() -> None:
+    """An independent plain PID (written here) against PID^k with k = 1, L = 100."""
+    ctrl = Controller(make_pidk(**CDM, k=1.0, period=T, memory=100), wide(), T)
+    rng = np.random.default_rng(0)
+    r = rng.normal(50, 5, 400)
+    y = rng.normal(45, 5, 400)
+    integral, y_prev = 0.0, 0.0
+    for rn, yn in zip(r, y, strict=True):
+        integral += CDM["ki"] * T * (rn - yn)
+        expected = integral - CDM["kp"] * yn - CDM["kd"] * (yn - y_prev) / T
+        y_prev = yn
+        got = ctrl.step(rn, yn).u
+        assert math.isclose(got, expected, rel_tol=1e-9, abs_tol=1e-9)
+    # and the integer PID law of hil.control.integer is the same law
+    pid = Controller(make_pid(**CDM, period=T), wide(), T)
+    pidk = Controller(make_pidk(**CDM, k=1.0, period=T, memory=7), wide(), T)
+    for rn, yn in zip(r, y, strict=True):
+        assert math.isclose(pid.step(rn, yn).u, pidk.step(rn, yn).u, rel_tol=1e-12, abs_tol=1e-12)
+
+
+def test_set_point_i_has_no_proportional_or_derivative_kick() -> None:
+    """Ma & Hori Fig. 6: only the integral sees the setpoint step."""
+    sp_i = Controller(make_pidk(**CDM, k=0.5, period=T, memory=100), wide(), T)
+    err = Controller(make_pid(**CDM, period=T, setpoint_weighting="error"), wide(), T)
+    u_i = sp_i.step(50.0, 0.0).u
+    u_e = err.step(50.0, 0.0).u
+    assert math.isclose(u_i, CDM["ki"] * T * 50.0, rel_tol=1e-12)
+    assert math.isclose(
+        u_e, CDM["ki"] * T * 50 + CDM["kp"] * 50 + CDM["kd"] * 50 / T, rel_tol=1e-12
+    )
+
+
+@pytest.mark.parametrize("k", [0.2, 0.5, 0.8])
+def test_pidk_constant_cost_matches_short_memory_gl(k: float) -> None:
+    a = Controller(make_pidk(**CDM, k=k, period=T, memory=1000), Limits.symmetric(3.84), T)
+    b = Controller(
+        make_pidk(**CDM, k=k, period=T, memory=1000, realisation="constant_cost"),
+        Limits.symmetric(3.84),
+        T,
+    )
+    ya, ua, _ = rigid_loop(a, np.full(3000, 50.0))
+    yb, ub, _ = rigid_loop(b, np.full(3000, 50.0))
+    # the operator error bound (1e-4 of the signal) carried through a stable loop
+    assert np.max(np.abs(ua - ub)) < 1e-4 * np.max(np.abs(ua))
+
+
+# -- FO-PI ---------------------------------------------------------------------------------
+
+
+def _paper_fopi(**kw) -> Controller:
+    return Controller(make_fopi(0.0016004, 0.044671, 0.95, T, **kw), Limits.symmetric(10.0), T)
+
+
+def test_non_split_paper_approximant_leaves_the_predicted_error_and_split_removes_it() -> None:
+    n = 40_000  # 40 s: the approximant's slowest pole is 0.318 rad/s (tau 3.1 s)
+    r = np.full(n, 100.0)
+    y_ns, _, _ = dc_motor_loop(_paper_fopi(realisation="crone1", split=False), r)
+    num, den = fopi_rational(0.0016004, 0.044671, crone1(-0.95, 0.3, 30.0, 2))
+    predicted = 100.0 / (1.0 + K_MOTOR * num[-1] / den[-1])  # 1/(1 + K C(0)), Tustin keeps C(0)
+    assert math.isclose(100.0 - y_ns[-1], predicted, rel_tol=2e-3)
+    assert 3.3 < predicted < 3.5  # the paper's 3.4 %
+    y_s, _, _ = dc_motor_loop(_paper_fopi(realisation="crone1", split=True), r)
+    assert abs(100.0 - y_s[-1]) < 1e-3
+
+
+@pytest.mark.parametrize("realisation", REALISATIONS)
+def test_split_fopi_has_zero_steady_state_error_for_every_realisation(realisation: str) -> None:
+    y, _, _ = dc_motor_loop(
+        _paper_fopi(realisation=realisation, split=True), np.full(30_000, 100.0)
+    )
+    # a true integrator at the end: the error tends to 0 (the GL ones converge slowest:
+    # s^0.05 has a t^-1.05 tail)
+    assert abs(100.0 - y[-1]) < 0.02
+
+
+# -- anti-windup: a saturated step with and without, per family ----------------------------
+
+
+def _overshoot(ys: np.ndarray, r: float) -> float:
+    return step_metrics(np.arange(ys.size) * T, ys, r).overshoot_setpoint_pct
+
+
+FAST_W = 20.0  # a Dulf design at 20 rad/s: fast enough that a 100 rad/s step saturates at 0.6
+
+
+def _fast_laws():
+    kp1, ki1 = dulf_gains(K_MOTOR, TAU_MOTOR, FAST_W, 1.0, 0.95)  # alpha = 1: the integer PI
+    kp, ki = dulf_gains(K_MOTOR, TAU_MOTOR, FAST_W, 0.95, 0.95)
+    band = (FAST_W / 10, FAST_W * 10)
+    return {
+        "pi": lambda: make_pi(kp1, ki1, T),
+        "fopi split crone1": lambda: make_fopi(kp, ki, 0.95, T, band=band),
+        "fopi split gl": lambda: make_fopi(kp, ki, 0.95, T, realisation="gl", band=band),
+        "fopi non-split crone1": lambda: make_fopi(kp, ki, 0.95, T, split=False, band=band),
+        "fopi non-split gl": lambda: make_fopi(
+            kp, ki, 0.95, T, realisation="gl", split=False, band=band
+        ),
+        "fopi non-split constant_cost": lambda: make_fopi(
+            kp, ki, 0.95, T, realisation="constant_cost", split=False, band=band
+        ),
+    }
+
+
+@pytest.mark.parametrize("family", list(_fast_laws()))
+def test_anti_windup_on_a_saturated_step_dc_motor(family: str) -> None:
+    make = _fast_laws()[family]
+    r = np.full(6000, 100.0)
+    over = {}
+    for method in ("none", "back_calculation", "conditional"):
+        ctrl = Controller(make(), Limits.symmetric(0.6, anti_windup=method), T)
+        ys, _, sat = dc_motor_loop(ctrl, r)
+        assert sat.any()  # the step does saturate
+        over[method] = _overshoot(ys, 100.0)
+    # without anti-windup the integral winds up while saturated: > 5 % overshoot
+    # (measured about 14 %); with either scheme the overshoot is below 1 %
+    assert over["none"] > 5.0, over
+    assert over["back_calculation"] < 1.0 and over["conditional"] < 1.0, over
+
+
+@pytest.mark.parametrize("k", [0.5, 1.0])
+def test_anti_windup_on_a_saturated_step_pidk(k: float) -> None:
+    r = np.full(3000, 50.0)
+    over = {}
+    for method in ("none", "back_calculation", "conditional"):
+        ctrl = Controller(
+            make_pidk(**CDM, k=k, period=T, memory=100),
+            Limits.symmetric(1.0, anti_windup=method),
+            T,
+        )
+        ys, _, _ = rigid_loop(ctrl, r)
+        over[method] = _overshoot(ys, 50.0)
+    # 1 Nm on 0.007 kg m^2 takes 0.35 s to 50 rad/s: the unprotected integral overshoots
+    # by tens of % (measured 40 %), the protected ones by under 2 %
+    assert over["none"] > 20.0, over
+    assert over["back_calculation"] < 2.0 and over["conditional"] < 2.0, over
+
+
+def test_drive_saturation_bit_stops_integration_in_the_command_direction() -> None:
+    law = make_pi(0.0, 1.0, T)
+    ctrl = Controller(law, Limits.symmetric(10.0), T)
+    ctrl.step(1.0, 0.0)
+    i0 = ctrl.step(1.0, 0.0).integral
+    i1 = ctrl.step(1.0, 0.0, drive_saturated=True).integral
+    assert i1 == i0  # positive command, positive error: frozen
+    out = ctrl.step(-1.0, 0.0, drive_saturated=True)  # error pulls back out: integrates
+    assert out.integral < i1 and out.saturated
+
+
+def test_rate_limit_bounds_the_command_change() -> None:
+    ctrl = Controller(make_pi(1.0, 0.0, T), Limits.symmetric(10.0, rate_per_s=100.0), T)
+    us = [ctrl.step(5.0, 0.0).u for _ in range(60)]
+    steps = np.diff([0.0, *us])
+    assert np.all(np.abs(steps) <= 100.0 * T + 1e-12)
+    assert math.isclose(us[-1], 5.0)  # reaches Kp e = 5 after 50 steps of 0.1
+
+
+# -- bumpless switching --------------------------------------------------------------------
+
+
+def test_bumpless_switch_between_laws_keeps_the_command_continuous() -> None:
+    ctrl = Controller(make_pidk(**CDM, k=0.5, period=T, memory=100), Limits.symmetric(3.84), T)
+    ys, us, _ = rigid_loop(ctrl, np.full(1500, 50.0))
+    y = ys[-1] + T * us[-1] / J_RIGID
+    u_before = us[-1]
+    # a different law with different gains, mid-run
+    ctrl.switch(make_pid(kp=1.5, ki=40.0, kd=0.0, period=T))
+    u_after = ctrl.step(50.0, y).u
+    fresh = Controller(make_pid(kp=1.5, ki=40.0, kd=0.0, period=T), Limits.symmetric(3.84), T)
+    u_naive = fresh.step(50.0, y).u
+    naive_jump = abs(u_naive - u_before)
+    assert naive_jump > 1.0  # a cold start of the new law would jump by > 1 Nm
+    # continuity: the jump is one step's integral increment Ki T e, not a bump
+    assert abs(u_after - u_before) < 40.0 * T * abs(50.0 - y) + 1e-9
+
+
+@pytest.mark.parametrize(
+    "new",
+    [
+        {"type": "fopi", "realisation": "gl", "split": False, "memory_length": 1000},
+        {"type": "fopi", "realisation": "crone1", "split": False},
+        {"type": "fopi", "realisation": "constant_cost", "split": False, "memory_length": 5000},
+        {"type": "fopi", "realisation": "oustaloup", "split": True},
+        {"type": "pi"},
+    ],
+)
+def test_bumpless_switch_from_config_on_the_dc_motor(new: dict) -> None:
+    base = {
+        "timing": {"cycle_mode": "synchronous"},
+        "limits": {"output_max": 1.0},
+        "controller": {"type": "fopi"},
+    }
+    ctrl = build_controller(parse_config(base))
+    ys, us, _ = dc_motor_loop(ctrl, np.full(3000, 100.0))
+    a = math.exp(-T / TAU_MOTOR)
+    y = a * ys[-1] + K_MOTOR * (1 - a) * us[-1]
+    switch_controller(ctrl, parse_config({**base, "controller": new}).controller)
+    u_after = ctrl.step(100.0, y).u
+    # the command moves by no more than the old law's own last step did, plus 1e-3
+    assert abs(u_after - us[-1]) < abs(us[-1] - us[-2]) + 1e-3, (u_after, us[-1])
+
+
+# -- faults and property tests -------------------------------------------------------------
+
+
+def test_non_finite_inputs_hold_the_last_command_and_report_a_fault() -> None:
+    ctrl = Controller(make_pidk(**CDM, k=0.5, period=T, memory=100), Limits.symmetric(3.84), T)
+    for _ in range(10):
+        good = ctrl.step(50.0, 10.0).copy()
+    for bad in (math.nan, math.inf, -math.inf):
+        out = ctrl.step(50.0, bad)
+        assert out.fault and out.u == good.u and math.isfinite(out.integral)
+        out = ctrl.step(bad, 10.0)
+        assert out.fault and out.u == good.u
+    out = ctrl.step(50.0, 10.0)
+    assert not out.fault and math.isfinite(out.u)
+
+
+LAW_MAKERS = {
+    "pidk gl": lambda: make_pidk(**CDM, k=0.5, period=T, memory=50),
+    "pidk cc": lambda: make_pidk(**CDM, k=0.8, period=T, memory=200, realisation="constant_cost"),
+    "pid": lambda: make_pid(**CDM, period=T),
+    "pi": lambda: make_pi(0.1, 5.0, T),
+    "fopi split crone1": lambda: make_fopi(0.0016, 0.0447, 0.95, T),
+    "fopi direct gl": lambda: make_fopi(
+        0.0016, 0.0447, 0.95, T, realisation="gl", split=False, memory=64
+    ),
+    "fopi direct oustaloup": lambda: make_fopi(
+        0.0016, 0.0447, 0.95, T, realisation="oustaloup", split=False
+    ),
+    "fopi direct cc": lambda: make_fopi(
+        0.0016, 0.0447, 0.95, T, realisation="constant_cost", split=False, memory=300
+    ),
+}
+finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e300, max_value=1e300)
+anything = st.one_of(finite, st.just(math.nan), st.just(math.inf), st.just(-math.inf))
+
+
+@pytest.mark.parametrize("name", list(LAW_MAKERS))
+@pytest.mark.parametrize("method", ["back_calculation", "conditional", "none"])
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    data=st.lists(st.tuples(anything, anything, st.booleans()), min_size=1, max_size=60),
+    rate=st.one_of(st.none(), st.floats(min_value=1e-3, max_value=1e6)),
+)
+def test_any_input_gives_a_finite_limited_command(name, method, data, rate) -> None:
+    lim = Limits(upper=2.0, lower=-1.5, rate_per_s=rate, anti_windup=method)
+    ctrl = Controller(LAW_MAKERS[name](), lim, T)
+    prev = 0.0
+    for r, y, ds in data:
+        out = ctrl.step(r, y, drive_saturated=ds)
+        assert math.isfinite(out.u) and -1.5 <= out.u <= 2.0
+        if rate is not None:
+            assert abs(out.u - prev) <= rate * T * (1 + 1e-9) + 1e-12
+        if not (math.isfinite(r) and math.isfinite(y)):
+            assert out.fault and out.u == prev
+        prev = out.u
+
+
+@pytest.mark.parametrize("path", sorted(CONFIG_DIR.glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_config_builds_a_controller(path) -> None:
+    ctrl = build_controller(load_config(path))
+    out = ctrl.step(10.0, 0.0)
+    assert math.isfinite(out.u) and not out.fault
