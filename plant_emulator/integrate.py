@@ -25,7 +25,6 @@ an independent DOP853 solution with events as ``s`` shrinks.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -91,8 +90,9 @@ class PiecewiseAffineFlow:
         self._phi: list[list[np.ndarray]] = []  # [r][k] = expm(M s k), k = 0..K
         self._block: list[list[np.ndarray | None]] = []  # [r][k] = [phi_k; G phi_1..G phi_k]
         self._ng: list[int] = []
-        self._taylor: list[np.ndarray] = []  # [r] = stacked M^j/j!, ((J+1) n, n)
-        self._gtaylor: list[np.ndarray] = []  # [r] = stacked G M^j/j!, ((J+1) g, n)
+        # [r] = rows: guard i's polynomial coefficients G_i M^j/j! (j = 0..J) for each i,
+        # then the stacked M^j/j!: ((J+1)(g + n), n)
+        self._taylor: list[np.ndarray] = []
         self._order: list[int] = []
         for reg in self.regions:
             phis = [np.eye(n)] + [expm(reg.m * (s * k)) for k in range(1, self.k_max + 1)]
@@ -109,8 +109,9 @@ class PiecewiseAffineFlow:
             terms = [np.eye(n)]
             for j in range(1, order + 1):
                 terms.append(terms[-1] @ reg.m / j)
-            self._taylor.append(np.ascontiguousarray(np.vstack(terms)))
-            self._gtaylor.append(np.ascontiguousarray(np.vstack([g @ t for t in terms])))
+            # one product gives the guard polynomials (guard-major) and the state's
+            gpoly = [np.array([(g @ t)[i] for t in terms]) for i in range(g.shape[0])]
+            self._taylor.append(np.ascontiguousarray(np.vstack(gpoly + terms)))
 
     # ------------------------------------------------------------------ flow
     def flow(self, z: np.ndarray, region: int, t_s: float) -> tuple[np.ndarray, int]:
@@ -143,11 +144,33 @@ class PiecewiseAffineFlow:
                     z = self._phi[region][first] @ z
                     remaining -= first * s
                 h = s
+                ends = gvals[first * ng : (first + 1) * ng]  # guards at the interval's end
             else:
                 h = remaining
-            # Taylor piece of length h (h <= s): find the first guard root in (0, h]
-            tau, guard, coeffs = self._first_root(z, region, h)
-            z = self._taylor_eval(coeffs, tau)
+                ends = None
+            # Taylor piece of length h (h <= s): the first guard root in [0, h], if any
+            order = self._order[region]
+            ng = self._ng[region]
+            e = self._taylor[region] @ z
+            w = e[ng * (order + 1) :].reshape(order + 1, n)
+            tau = h
+            guard = -1
+            if ng:
+                gl = e[: ng * (order + 1)].tolist()
+                for i in range(ng):
+                    c = gl[i * (order + 1) : (i + 1) * (order + 1)]
+                    if ends is not None and guard < 0:
+                        if ends[i] >= 0.0:
+                            continue
+                        t_root = _first_negative(c, tau, ends[i])
+                    else:
+                        t_root = _first_negative(c, tau)
+                    if t_root is not None and (guard < 0 or t_root < tau):
+                        tau, guard = t_root, i
+            powers = [1.0]
+            for _ in range(order):
+                powers.append(powers[-1] * tau)
+            z = np.dot(powers, w)
             if guard < 0:  # no switch inside
                 remaining = 0.0 if h >= remaining - tiny else remaining - h
                 continue
@@ -161,42 +184,21 @@ class PiecewiseAffineFlow:
         self.events += events
         return z, region
 
-    def _taylor_eval(self, coeffs: np.ndarray, tau: float) -> np.ndarray:
-        powers = [1.0]
-        for _ in range(coeffs.shape[0] - 1):
-            powers.append(powers[-1] * tau)
-        return np.dot(powers, coeffs)
 
-    def _first_root(self, z: np.ndarray, region: int, h: float) -> tuple[float, int, np.ndarray]:
-        """(tau, guard, taylor coefficients); guard = -1 and tau = h if no guard goes negative."""
-        order = self._order[region]
-        coeffs = (self._taylor[region] @ z).reshape(order + 1, self.n)
-        ng = self._ng[region]
-        if ng == 0:
-            return h, -1, coeffs
-        gc = (self._gtaylor[region] @ z).reshape(order + 1, ng).T.tolist()
-        best_tau = math.inf
-        best = -1
-        for i, c in enumerate(gc):
-            tau = _first_negative(c, h)
-            if tau is not None and tau < best_tau:
-                best_tau, best = tau, i
-        if best < 0:
-            return h, -1, coeffs
-        return best_tau, best, coeffs
+def _value_slope(c: list[float], t: float) -> tuple[float, float]:
+    """Polynomial sum c_j t^j and its derivative (Horner)."""
+    v = 0.0
+    d = 0.0
+    for a in reversed(c):
+        d = d * t + v
+        v = v * t + a
+    return v, d
 
 
 def _horner(c: list[float], t: float) -> float:
     acc = 0.0
     for a in reversed(c):
         acc = acc * t + a
-    return acc
-
-
-def _dhorner(c: list[float], t: float) -> float:
-    acc = 0.0
-    for j in range(len(c) - 1, 0, -1):
-        acc = acc * t + j * c[j]
     return acc
 
 
@@ -209,41 +211,40 @@ def _leading_sign(c: list[float], h: float) -> float:
     return 1.0
 
 
-def _first_negative(c: list[float], h: float) -> float | None:
+def _first_negative(c: list[float], h: float, g_end: float | None = None) -> float | None:
     """Earliest time in [0, h] where the guard polynomial c goes negative, or None.
 
     At 0 the guard may sit exactly on the edge (just switched): then the sign of its first
     significant coefficient decides whether it is entering (no event) or leaving (event at 0).
-    Only the end point and the start are sampled: an excursion inside (0, h) that returns
+    ``g_end``: the value at h if already known. Only the end point and the start are sampled: an excursion inside (0, h) that returns
     before h is not seen (see the module docstring).
     """
-    g_end = _horner(c, h)
+    if g_end is None:
+        g_end = _horner(c, h)
     if g_end >= 0.0:
         return None
     g0 = c[0]
-    scale = max(abs(a) * h**j for j, a in enumerate(c))
-    if abs(g0) <= 1e-10 * scale:  # on the edge: entering or leaving?
+    if abs(g0) <= 1e-10 * (abs(g_end) + abs(c[1]) * h):  # on the edge: entering or leaving?
         if _leading_sign(c[1:], h) < 0:
             return 0.0
         g0 = 0.0
     elif g0 < 0.0:
         return 0.0
-    a, b = 0.0, h  # g(a) > 0 (or entering), g(b) < 0
-    t = h * g0 / (g0 - g_end) if g0 > 0 else 0.5 * h
+    a, b = 0.0, h  # g(a) >= 0 (or entering), g(b) < 0
+    t = h * g0 / (g0 - g_end)
+    if t <= 0.0:
+        t = 0.5 * h
     for _ in range(60):
-        gt = _horner(c, t)
+        gt, d = _value_slope(c, t)
         if gt < 0.0:
             b = t
         else:
             a = t
-        if b - a <= 4e-16 * h + 1e-300:
-            break
-        d = _dhorner(c, t)
         t_new = t - gt / d if d != 0.0 else 0.5 * (a + b)
         if not (a < t_new < b):
             t_new = 0.5 * (a + b)
-        if abs(t_new - t) <= 1e-15 * h:
-            t = t_new
-            break
+        # Newton converges quadratically here: a step of 1e-8 h leaves an error ~1e-16 h
+        if abs(t_new - t) <= 1e-8 * h or b - a <= 1e-15 * h:
+            return t_new
         t = t_new
     return t

@@ -204,6 +204,41 @@ def linear_matrices(chain: Chain, contact: int = 1) -> tuple[np.ndarray, np.ndar
     return a, b, e
 
 
+def linear_model(chain: Chain) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Minimal (A, B, C, D) from the command (rig unit) to the motor speed, backlash closed.
+
+    States: every speed, every spring deflection (not absolute angles, which the speed
+    does not see), and the drive lag state if any. Coulomb friction and the dead-zone
+    offset do not enter the small-signal model.
+    """
+    n_in = chain.n_inertias
+    nx = 2 * n_in - 1 + (1 if chain.lag_s > 0 else 0)
+    a = np.zeros((nx, nx))
+    b = np.zeros((nx, 1))
+    c = np.zeros((1, nx))
+    for i, (j, damp) in enumerate(zip(chain.inertias, chain.dampings, strict=True)):
+        a[i, i] -= damp / j
+    for i, cp in enumerate(chain.couplings):
+        di = n_in + i
+        a[di, i] = 1.0
+        a[di, i + 1] = -1.0
+        for w, sign in ((i, -1.0), (i + 1, 1.0)):
+            jj = chain.inertias[w]
+            a[w, di] += sign * cp.stiffness_nm_rad / jj
+            a[w, i] += sign * cp.damping_nm_s_rad / jj
+            a[w, i + 1] -= sign * cp.damping_nm_s_rad / jj
+    g = chain.input_gain * chain.input_scale / chain.inertias[0]
+    if chain.lag_s > 0:
+        lag = nx - 1
+        a[0, lag] = chain.input_gain / chain.inertias[0]
+        a[lag, lag] = -1.0 / chain.lag_s
+        b[lag, 0] = chain.input_scale / chain.lag_s
+    else:
+        b[0, 0] = g
+    c[0, 0] = 1.0
+    return a, b, c, np.zeros((1, 1))
+
+
 # ---------------------------------------------------------------- the plant
 class Plant:
     """A rig model with its drive and encoder, advanced by ``advance(dt_s, u)``.
