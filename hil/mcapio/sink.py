@@ -82,6 +82,10 @@ class Sink:
     def close(self) -> SinkResult:
         raise NotImplementedError
 
+    def writer_alive(self) -> bool:
+        """False once the writer is known dead (then records only fill the queue and drop)."""
+        return True
+
     def event(self, level: str | int, message: str, *, name: str = "hil", **kw: Any) -> bool:
         """Queue a /hil/events record (foxglove.Log shape)."""
         t = time.time_ns()
@@ -193,7 +197,7 @@ class ProcessSink(Sink):
         return 0 if self._closed else self._ring.depth()
 
     def writer_alive(self) -> bool:
-        return self._proc.poll() is None
+        return self._result is None and self._proc.poll() is None
 
     def close(self, timeout_s: float = WRITER_CLOSE_TIMEOUT_S) -> SinkResult:
         if self._result is not None:
