@@ -259,6 +259,7 @@ class ThreadSink(Sink):
         self._queue: collections.deque = collections.deque()
         self._dropped = 0
         self._stop = threading.Event()
+        self._error = ""
         self._result: SinkResult | None = None
         self._stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
         meta = {"hil": {**run_metadata(), "writer": "thread"}}
@@ -291,6 +292,13 @@ class ThreadSink(Sink):
         return len(self._queue)
 
     def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception as exc:  # e.g. disk full: keep the error for close()
+            self._error = f"{type(exc).__name__}: {exc}"
+            log.error("MCAP writer thread failed: %s", self._error)
+
+    def _loop(self) -> None:
         q = self._queue
         pump = self._pump
         while True:
@@ -309,17 +317,33 @@ class ThreadSink(Sink):
             return self._result
         self._stop.set()
         self._thread.join()
-        summary = self._pump.finish({"close_reason": "close"})
-        self._stream.close()
+        summary: dict = {}
+        if not self._error:
+            try:
+                summary = self._pump.finish({"close_reason": "close"})
+            except Exception as exc:
+                self._error = f"{type(exc).__name__}: {exc}"
+        try:
+            self._stream.close()
+        except OSError as exc:
+            self._error = self._error or f"{type(exc).__name__}: {exc}"
         self._result = SinkResult(
             self.path,
-            True,
-            records_written=summary["records_written"],
+            not self._error,
+            records_written=summary.get("records_written", self._pump.written),
             dropped=self._dropped,
-            counts=summary["counts"],
-            bytes=summary["bytes"],
+            counts=summary.get("counts", dict(self._mf.counts)),
+            bytes=summary.get("bytes", 0),
+            error=self._error,
         )
+        if self._error:
+            log.warning(
+                "MCAP log %s is unfinished (%s); `hil log recover` it", self.path, self._error
+            )
         return self._result
+
+    def writer_alive(self) -> bool:
+        return self._result is None and self._thread.is_alive()
 
 
 class InlineSink(Sink):
