@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import scipy.signal
 
 from drivers.encoder import EncoderParams
+from hil.cli import main
+from hil.config import CONFIG_DIR
 from plant_emulator.models import chain_from_params, linear_model, make_plant
 from plant_emulator.params import DriveParams, RigConfig, ThreeInertiaParams
 
@@ -111,16 +111,19 @@ def _closed_form_frequencies() -> tuple[list[float], list[float]]:
     return res, anti
 
 
-def _hil(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "hil", *args], capture_output=True, text=True, timeout=60
+def _hil(capsys, *args: str) -> tuple[int, str, str]:
+    """Run the `hil` CLI in-process (same parser and dispatch as the console script)."""
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_model_info_json_three_inertia(capsys) -> None:
+    code, out, err = _hil(
+        capsys, "model", "info", str(CONFIG_DIR / "ma_hori_stable.yaml"), "--json"
     )
-
-
-def test_model_info_json_three_inertia() -> None:
-    r = _hil("model", "info", "configs/ma_hori_stable.yaml", "--json")
-    assert r.returncode == 0, r.stderr
-    info = json.loads(r.stdout)
+    assert code == 0, err
+    info = json.loads(out)
     res, anti = _closed_form_frequencies()
     assert info["resonances_rad_s"] == pytest.approx(res, rel=1e-9)
     assert info["antiresonances_rad_s"] == pytest.approx(anti, rel=1e-9)
@@ -132,20 +135,21 @@ def test_model_info_json_three_inertia() -> None:
     assert 2.2e3 < res[1] < 2.4e3
 
 
-def test_model_info_dc_motor_text_and_json() -> None:
-    r = _hil("model", "info", "configs/dulf_dc_motor.yaml", "--json")
-    assert r.returncode == 0, r.stderr
-    info = json.loads(r.stdout)
+def test_model_info_dc_motor_text_and_json(capsys) -> None:
+    cfg = str(CONFIG_DIR / "dulf_dc_motor.yaml")
+    code, out, err = _hil(capsys, "model", "info", cfg, "--json")
+    assert code == 0, err
+    info = json.loads(out)
     assert info["dc_gain"] == pytest.approx(194.0, rel=1e-12)
     assert info["time_constant_s"] == pytest.approx(0.06025)
     assert info["poles"] == pytest.approx([-1 / 0.06025], rel=1e-12)
     assert info["zeros"] == [] and info["resonances_rad_s"] == []
-    text = _hil("model", "info", "configs/dulf_dc_motor.yaml")
-    assert text.returncode == 0 and "time constant: 0.06025 s" in text.stdout
+    code, out, _ = _hil(capsys, "model", "info", cfg)
+    assert code == 0 and "time constant: 0.06025 s" in out and "DC gain: 194 " in out
 
 
-def test_model_info_bad_file_is_a_config_error(tmp_path) -> None:
+def test_model_info_bad_file_is_a_config_error(tmp_path, capsys) -> None:
     p = tmp_path / "bad.yaml"
     p.write_text("rig: {model: {type: three_inertia, jm: -1}}\n")
-    r = _hil("model", "info", str(p))
-    assert r.returncode == 2 and "rig.model.jm" in r.stderr
+    code, _, err = _hil(capsys, "model", "info", str(p))
+    assert code == 2 and "rig.model.jm" in err
