@@ -27,10 +27,8 @@ J_RIGID = 0.007  # Ma & Hori's Jm + Jg + Jl as one rigid body (kg m^2)
 CDM = dict(kp=0.9754, ki=72.178, kd=-0.00278)  # PAPERS.md, eq. (14) corrected
 
 
-def dc_motor_loop(ctrl: Controller, setpoints, y0: float = 0.0):
-    """Exact ZOH discretisation of K/(tau s + 1): y+ = a y + K (1 - a) u."""
-    a = math.exp(-T / TAU_MOTOR)
-    b = K_MOTOR * (1 - a)
+def closed_loop(ctrl: Controller, setpoints, plant, y0: float = 0.0):
+    """Run ``ctrl`` against ``plant(y, u) -> y_next``; measurement y, command held 1 step."""
     y = y0
     ys, us, sat = [], [], []
     for r in setpoints:
@@ -38,21 +36,23 @@ def dc_motor_loop(ctrl: Controller, setpoints, y0: float = 0.0):
         ys.append(y)
         us.append(o.u)
         sat.append(o.saturated)
-        y = a * y + b * o.u
+        y = plant(y, o.u)
     return np.array(ys), np.array(us), np.array(sat)
+
+
+_A_MOTOR = math.exp(-T / TAU_MOTOR)
+
+
+def dc_motor_loop(ctrl: Controller, setpoints, y0: float = 0.0):
+    """Exact ZOH discretisation of K/(tau s + 1): y+ = a y + K (1 - a) u."""
+    return closed_loop(
+        ctrl, setpoints, lambda y, u: _A_MOTOR * y + K_MOTOR * (1 - _A_MOTOR) * u, y0
+    )
 
 
 def rigid_loop(ctrl: Controller, setpoints, y0: float = 0.0):
     """A rigid body J dw/dt = u, exact for a held torque."""
-    y = y0
-    ys, us, sat = [], [], []
-    for r in setpoints:
-        o = ctrl.step(r, y)
-        ys.append(y)
-        us.append(o.u)
-        sat.append(o.saturated)
-        y += T * o.u / J_RIGID
-    return np.array(ys), np.array(us), np.array(sat)
+    return closed_loop(ctrl, setpoints, lambda y, u: y + T * u / J_RIGID, y0)
 
 
 def wide() -> Limits:

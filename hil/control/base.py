@@ -103,6 +103,15 @@ class Controller:
             if not _isfinite(law.integral):
                 law.reset()
 
+    def _hold(self, drive_saturated: bool) -> ControlOutput:
+        """A fault step: the last command again, states untouched."""
+        out = self._out
+        out.u = out.u_unlimited = self._u_prev
+        out.saturated = bool(drive_saturated)
+        out.integral = self.law.integral
+        out.fault = True
+        return out
+
     def step(
         self, setpoint: float, measurement: float, *, drive_saturated: bool = False
     ) -> ControlOutput:
@@ -110,24 +119,14 @@ class Controller:
         law = self.law
         u_prev = self._u_prev
         if not (_isfinite(setpoint) and _isfinite(measurement)):
-            out.u = u_prev
-            out.u_unlimited = u_prev
-            out.saturated = bool(drive_saturated)
-            out.integral = law.integral
-            out.fault = True
-            return out
+            return self._hold(drive_saturated)
         u_un = law.output(setpoint, measurement)
         if not _isfinite(u_un):
             # the law overflowed (huge but finite inputs): hold, and restart its states
             law.initialise(u_prev, setpoint, measurement)
             if not _isfinite(law.integral):
                 law.reset()
-            out.u = u_prev
-            out.u_unlimited = u_prev
-            out.saturated = bool(drive_saturated)
-            out.integral = law.integral
-            out.fault = True
-            return out
+            return self._hold(drive_saturated)
         u = u_un
         if u > self._hi:
             u = self._hi

@@ -72,6 +72,13 @@ def gl_coefficients_closed(a: float, j: np.ndarray) -> np.ndarray:
     return np.exp(gammaln(j - a) - gammaln(j + 1.0)) / gamma(-a)
 
 
+def _check_grid(period: float, memory: int | None) -> None:
+    if period <= 0 or not math.isfinite(period):
+        raise ValueError(f"period must be > 0, got {period}")
+    if memory is not None and memory < 1:
+        raise ValueError(f"memory must be >= 1 sample or None, got {memory}")
+
+
 def _is_nonneg_integer(a: float) -> bool:
     return a >= 0 and abs(a - round(a)) < 1e-12
 
@@ -105,10 +112,7 @@ class GLOperator:
     )
 
     def __init__(self, a: float, period: float, memory: int | None = 100):
-        if period <= 0 or not math.isfinite(period):
-            raise ValueError(f"period must be > 0, got {period}")
-        if memory is not None and memory < 1:
-            raise ValueError(f"memory must be >= 1 sample or None, got {memory}")
+        _check_grid(period, memory)
         self.a = float(a)
         self.period = float(period)
         self.memory = memory
@@ -255,10 +259,7 @@ class ConstantCostOperator:
         tol: float = 1e-6,
         horizon: float = 1e8,
     ):
-        if period <= 0 or not math.isfinite(period):
-            raise ValueError(f"period must be > 0, got {period}")
-        if memory is not None and memory < 1:
-            raise ValueError(f"memory must be >= 1 sample or None, got {memory}")
+        _check_grid(period, memory)
         self.a = float(a)
         self.period = float(period)
         self.memory = memory
