@@ -154,7 +154,11 @@ class PidkConfig:
     kd: float = field(default=-0.00278, metadata={"doc": "gain of D^k on the measured speed"})
     k: float = field(default=1.0, metadata={"doc": "derivative order k", "gt": 0, "le": 2})
     memory_length: int | None = field(
-        default=100, metadata={"doc": "GL memory L/T in samples; null = full memory", "ge": 1}
+        default=100,
+        metadata={
+            "doc": "GL memory L/T in samples; null = full memory (short_memory_gl: O(n) per step, grows; constant_cost: fitted to 1e8 samples)",
+            "ge": 1,
+        },
     )
     realisation: Literal["short_memory_gl", "constant_cost"] = field(
         default="short_memory_gl", metadata={"doc": "how D^k is computed"}
@@ -191,6 +195,17 @@ class FopiConfig:
     memory_length: int | None = field(
         default=10000, metadata={"doc": "gl/constant_cost memory L/T; null = full", "ge": 1}
     )
+
+    def __post_init__(self) -> None:
+        wb, wh = self.band_rad_s
+        if not 0 < wb < wh:
+            raise ConfigError("band_rad_s", list(self.band_rad_s), "needs 0 < wb < wh")
+        if not self.split and self.realisation in ("crone1", "oustaloup") and self.alpha >= 1:
+            raise ConfigError(
+                "alpha",
+                self.alpha,
+                "must be < 1 for a non-split crone1/oustaloup realisation (use split: true)",
+            )
 
 
 @dataclass(frozen=True)

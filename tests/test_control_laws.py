@@ -327,3 +327,16 @@ def test_every_shipped_config_builds_a_controller(path) -> None:
     ctrl = build_controller(load_config(path))
     out = ctrl.step(10.0, 0.0)
     assert math.isfinite(out.u) and not out.fault
+
+
+def test_fopi_config_rejects_what_no_realisation_can_do() -> None:
+    from hil.schema import ConfigError
+
+    sync = {"timing": {"cycle_mode": "synchronous"}}
+    with pytest.raises(ConfigError, match=r"controller\.band_rad_s.*0 < wb < wh"):
+        parse_config({**sync, "controller": {"type": "fopi", "band_rad_s": [30.0, 0.3]}})
+    with pytest.raises(ConfigError, match=r"controller\.alpha.*split: true"):
+        parse_config({**sync, "controller": {"type": "fopi", "split": False, "alpha": 1.2}})
+    # the split form handles alpha > 1: s^(1-alpha) is then a fractional integral of 0.2
+    ctrl = build_controller(parse_config({**sync, "controller": {"type": "fopi", "alpha": 1.2}}))
+    assert math.isfinite(ctrl.step(1.0, 0.0).u)
