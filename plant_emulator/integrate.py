@@ -170,7 +170,7 @@ class PiecewiseAffineFlow:
             powers = [1.0]
             for _ in range(order):
                 powers.append(powers[-1] * tau)
-            z = np.dot(powers, w)
+            z = np.array(powers) @ w
             if guard < 0:  # no switch inside
                 remaining = 0.0 if h >= remaining - tiny else remaining - h
                 continue
