@@ -51,7 +51,19 @@ class ControlOutput:
 class Controller:
     """One law + limits, stepped once per period. See the module docstring."""
 
-    __slots__ = ("law", "limits", "period", "_out", "_u_prev", "_hi", "_lo", "_du", "_last")
+    __slots__ = (
+        "law",
+        "limits",
+        "period",
+        "_out",
+        "_u_prev",
+        "_hi",
+        "_lo",
+        "_du",
+        "_has_last",
+        "_r_last",
+        "_y_last",
+    )
 
     def __init__(self, law, limits: Limits, period: float):
         if not period > 0:
@@ -59,7 +71,8 @@ class Controller:
         self.period = float(period)
         self._out = ControlOutput()
         self._u_prev = 0.0
-        self._last: tuple[float, float] | None = None
+        self._has_last = False
+        self._r_last = self._y_last = 0.0
         self.law = law
         self.set_limits(limits)
 
@@ -80,7 +93,7 @@ class Controller:
         """Back to rest; the rate limit starts from ``u``."""
         self.law.reset()
         self._u_prev = self.limits.clamp(float(u))
-        self._last = None
+        self._has_last = False
         out = self._out
         out.u = out.u_unlimited = self._u_prev
         out.saturated = out.fault = False
@@ -97,9 +110,8 @@ class Controller:
             self.limits = limits
         self.law = law
         self.set_limits(self.limits)
-        if self._last is not None:
-            r, y = self._last
-            law.initialise(self._u_prev, r, y)
+        if self._has_last:
+            law.initialise(self._u_prev, self._r_last, self._y_last)
             if not _isfinite(law.integral):
                 law.reset()
 
@@ -145,7 +157,9 @@ class Controller:
             sat_dir = 1 if u_prev > 0 else (-1 if u_prev < 0 else 0)
         law.commit(u_c - u_un, sat_dir)
         self._u_prev = u
-        self._last = (setpoint, measurement)
+        self._has_last = True
+        self._r_last = setpoint
+        self._y_last = measurement
         out.u = u
         out.u_unlimited = u_un
         out.saturated = sat_dir != 0 or bool(drive_saturated)

@@ -23,6 +23,7 @@ No clocks, no I/O: numpy and scipy only.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -379,6 +380,7 @@ def _measure_primed_gain(op) -> float:
     return g
 
 
+@functools.lru_cache(maxsize=64)
 def fit_gl_tail(
     a: float,
     j0: int,
@@ -392,6 +394,7 @@ def fit_gl_tail(
 
     Returns (r, w, max relative error over a dense check grid). Tries the step sizes of
     ``h_ladder`` from the coarsest and keeps the first that meets ``tol`` (or the best).
+    Takes 0.1-0.5 s, so results are cached (the arrays are shared: do not modify them).
     """
     jmax = float(memory) if memory is not None else float(horizon)
     lo = j0 + 1
