@@ -122,3 +122,31 @@ def test_writer_refuses_append_and_existing_files(tmp_path: Path) -> None:
     MCAPWriter(str(path)).stop()
     with pytest.raises(FileExistsError):
         MCAPWriter(str(path))
+
+
+def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
+    """The real `python -m can.logger -f x.mcap` process (virtual bus: no frames, no vcan)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "logger.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "hil-test", "-f", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    deadline = time.monotonic() + 60
+    while not (path.exists() and path.stat().st_size > 0):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[0]
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out
+    log = mcaplog.LogReader(path)
+    assert log.complete and list(log.messages()) == []
+    assert "python-can plugin" in log.metadata()["hil"]["writer"]

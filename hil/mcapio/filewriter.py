@@ -48,6 +48,7 @@ class McapFile:
         self.finished = False
         for name, data in (metadata or {}).items():
             self.add_metadata(name, data)
+        self._writer.flush()  # header and metadata on disk at once: the file is "open" to others
 
     def channel(self, topic: str) -> int:
         """The channel id of ``topic``, registering it and its schema on first use."""

@@ -74,13 +74,12 @@ def test_can_logger_then_can_player_frames_equal(vcan_channel: str, tmp_path: Pa
         env=_env(),
     )
     try:
-        seen = []
-        for line in logger.stdout:  # the bus is open once it says it started
-            seen.append(line)
-            if "Can Logger" in line:
-                break
-        else:
-            pytest.fail("can.logger did not start:\n" + "".join(seen))
+        # the .mcap writer puts the header on disk when it opens: then the logger is listening
+        deadline = time.monotonic() + 120
+        while not (path.exists() and path.stat().st_size > 0):
+            if logger.poll() is not None or time.monotonic() > deadline:
+                pytest.fail("can.logger did not start:\n" + logger.communicate(timeout=10)[0])
+            time.sleep(0.05)
         with can.Bus(interface="socketcan", channel=vcan_channel) as bus:
             for m in frames:
                 bus.send(m)
