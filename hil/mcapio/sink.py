@@ -15,6 +15,7 @@ A record is a JSON-able dict (numpy scalars are accepted); the sink copies it at
 from __future__ import annotations
 
 import collections
+import contextlib
 import functools
 import json
 import logging
@@ -156,7 +157,17 @@ class ProcessSink(Sink):
         os.close(ring_fd)
         self._sock = parent
         self._buffer = b""
-        self._wait_line(WRITER_START_TIMEOUT_S, "start")
+        try:
+            self._wait_line(WRITER_START_TIMEOUT_S, "start")
+        except BaseException:
+            self._proc.kill()
+            self._proc.wait()
+            parent.close()
+            self._ring.close()
+            with contextlib.suppress(OSError):
+                if path.stat().st_size == 0:
+                    path.unlink()
+            raise
         self.put = self._ring.put_record  # type: ignore[method-assign]
         os.register_at_fork(after_in_child=functools.partial(_detach_in_child, weakref.ref(self)))
 
