@@ -238,8 +238,7 @@ def _spawn_emulator(tmp: Path, *args: str) -> tuple[subprocess.Popen, Path]:
         [
             sys.executable,
             "-m",
-            "hil",
-            "emulate",
+            "plant_emulator",
             str(cfg),
             "--no-state-log",
             "-q",

@@ -57,9 +57,14 @@ def test_kernel_receive_drops_are_counted(vcan_channel: str) -> None:
         received = 0
         while rig.recv(1.0) is not None:
             received += 1
+        assert received < n, f"receive buffer {rig.receive_buffer_bytes} B held all {n} frames"
+        # the kernel reports the socket's drop count on frames queued after the drops
+        peer.send(PROTO.message("EMCY", {"code": 0}))
+        assert rig.recv(10.0) is not None
+        received += 1
         drops = rig.stats["rx_kernel_drops"]
-        assert drops > 0, f"receive buffer {rig.receive_buffer_bytes} B held all {n} frames"
-        assert received + drops == n
+        assert drops > 0
+        assert received + drops == n + 1
         assert any(e.kind == "rx_kernel_drops" for e in rig.events)
     finally:
         rig.shutdown()

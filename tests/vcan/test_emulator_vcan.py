@@ -47,12 +47,12 @@ def write_config(tmp_path: Path, channel: str, **rig) -> Path:
 
 
 class EmulatorProcess:
-    """`python -m hil emulate` as a real separate process."""
+    """`python -m plant_emulator` (= `hil emulate`) as a real separate process."""
 
     def __init__(self, config: Path, tmp_path: Path, *args: str, boot_file: Path | None = None):
         self.stats_path = tmp_path / f"stats-{time.monotonic_ns()}.json"
         self.boot_file = boot_file or tmp_path / "boot"
-        cmd = [sys.executable, "-m", "hil", "emulate", str(config), "--no-state-log", "-q"]
+        cmd = [sys.executable, "-m", "plant_emulator", str(config), "--no-state-log", "-q"]
         cmd += ["--boot-file", str(self.boot_file), "--stats-json", str(self.stats_path), *args]
         self.proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         self._result: tuple[int, dict, str] | None = None
