@@ -73,12 +73,22 @@ class EmulatorSettings:
     def from_config(cls, cfg: Any, *, plant_clock: str | None = None) -> EmulatorSettings:
         """From an ``ExperimentConfig`` (duck-typed), optionally forcing the plant clock."""
         model = cfg.rig.model
+        clock = plant_clock or cfg.timing.plant_clock
+        if (
+            clock == "lockstep"
+            and cfg.timing.cycle_mode == "immediate"
+            and not cfg.timing.computation_delay_s
+        ):
+            raise ValueError(
+                "lockstep in immediate mode needs timing.computation_delay_s > 0 "
+                "(the command delay d is never silently zero or T)"
+            )
         return cls(
             node_id=cfg.bus.node_id,
             id_base=cfg.bus.id_base,
             period_s=cfg.timing.period_s,
             cycle_mode=cfg.timing.cycle_mode,
-            plant_clock=plant_clock or cfg.timing.plant_clock,
+            plant_clock=clock,
             command_delay_s=cfg.command_delay_s,
             watchdog_s=cfg.rig.watchdog_s,
             sync_timeout_s=cfg.rig.sync_timeout_s,

@@ -125,3 +125,15 @@ def test_emulate_command_logs_plant_state_by_seq_and_counts_boots(tmp_path) -> N
         assert [r["seq"] for r in records] == seqs
         assert {"plant_time_s", "motor_speed_rad_s", "applied_input", "count"} <= set(records[0])
     assert boots == [0, 1]
+
+
+def test_lockstep_override_without_a_command_delay_is_refused(tmp_path) -> None:
+    cfg = tmp_path / "rt.yaml"
+    cfg.write_text("timing: {cycle_mode: immediate, plant_clock: realtime}\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "plant_emulator", str(cfg), "--lockstep", "-i", "virtual"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "computation_delay_s" in r.stderr
