@@ -109,16 +109,20 @@ def test_tustin_keeps_low_frequencies_and_prewarp_is_exact_at_its_frequency() ->
     assert abs(hp[0] / g.response(np.array([w0]))[0] - 1) < 1e-9
 
 
-def test_zoh_is_exact_for_a_step_input() -> None:
-    g = crone1(-0.95, 0.3, 30.0, 2)
+@pytest.mark.parametrize(
+    "g",
+    [crone1(-0.95, 0.3, 30.0, 2), oustaloup(-0.95, 0.3, 30.0, 2), oustaloup(0.05, 0.01, 300.0, 3)],
+    ids=["crone1 2", "oustaloup 5 pairs", "oustaloup 7 pairs"],
+)
+def test_zoh_is_exact_for_a_step_input(g) -> None:
     T = 1e-3
     f = SosFilter(discretise(g, T, "zoh"))
     n = 3000
     y = np.array([f.step(1.0) for _ in range(n)])
-    num, den = g.tf()
-    t, ys = signal.step((num, den), T=np.arange(n) * T)
-    # ZOH samples the continuous step response exactly (up to rounding)
-    np.testing.assert_allclose(y, ys, rtol=1e-6, atol=1e-9)
+    t, ys = signal.step((g.zeros, g.poles, g.gain), T=np.arange(n) * T)
+    # ZOH samples the continuous step response exactly (up to rounding; scipy's continuous
+    # simulation is the independent side). Polynomial-based ZOH missed this by 11 % at DC.
+    np.testing.assert_allclose(y, ys, rtol=1e-6, atol=1e-9 * np.max(np.abs(ys)))
 
 
 def test_sos_prime_is_its_steady_state() -> None:
@@ -138,3 +142,16 @@ def test_gl_response_tends_to_the_exact_operator() -> None:
     # GL is first order: the relative error is about a*w*T/2 at low frequency, plus the
     # truncation at L/T = 1e5 (1e2 s), negligible above 1 rad/s
     np.testing.assert_allclose(h, exact_response(0.5, w), rtol=0.01)
+
+
+def test_realisation_table_gl_error_shrinks_with_memory() -> None:
+    from hil.control.fopi import compare_realisations
+
+    def gl_err(L: int):
+        return dict(compare_realisations(-0.95, 1e-3, memory=L, n_freq=60))[f"gl L/T={L}"]
+
+    # the short memory cuts the integral's kernel, whose weights decay only as j^-0.05: the
+    # error shrinks with L, but slowly (truncation ~ (L w T)^-0.05); measured 77 -> 62 deg
+    e1, e10 = gl_err(1000), gl_err(10_000)
+    assert e1.max_phase_deg > e10.max_phase_deg + 10.0
+    assert e1.max_mag_db > e10.max_mag_db

@@ -82,3 +82,16 @@ def test_infeasible_requests_exit_2_with_the_feasible_range() -> None:
     assert r.returncode == 2 and "0 < k < 1" in r.stderr
     r = _hil("kessler", "--plant-gain", "194", "--plant-tau", "-0.1")
     assert r.returncode == 2 and "time constant must be > 0" in r.stderr
+
+
+def test_approx_table_lists_every_realisation() -> None:
+    r = _hil("approx", "--exponent", "-0.95", "--memory", "2000", "--json")
+    assert r.returncode == 0, r.stderr
+    rows = {d["realisation"]: d for d in json.loads(r.stdout)}
+    assert len(rows) == 8
+    # the paper's approximant over its own band: DC gain of s^-0.95's CRONE form
+    assert abs(rows["crone1 n=2 continuous"]["dc_gain"] - 3.26205) < 1e-5
+    gl, cc = rows["gl L/T=2000"], rows["constant_cost L/T=2000"]
+    assert abs(gl["max_mag_db"] - cc["max_mag_db"]) < 1e-3
+    r = _hil("approx", "--exponent", "-0.95", "--band", "1", "4000")
+    assert r.returncode == 2 and "Nyquist" in r.stderr

@@ -10,6 +10,7 @@ import json
 import sys
 
 from hil.control.design import DesignError, cdm_pid, design_fopi, kessler_pi
+from hil.control.fopi import compare_realisations
 
 HELP = "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14)"
 DESCRIPTION = """\
@@ -19,6 +20,7 @@ Controller design from the papers (corrected forms, see shared/PAPERS.md):
                   --approx crone1 --order 2 --band 0.3 30
   hil design kessler --plant-gain 194 --plant-tau 0.06025
   hil design cdm --jm 0.0007 --jg 0.0034 --jl 0.0029 --ks 198.49
+  hil design approx --exponent -0.95 --band 0.3 30 --order 2 --period 0.001 --memory 10000
 
 --wgc is Dulf's design frequency, where |C P| = k/sqrt(1-k^2) and angle(C P) = -90 deg
 are imposed; the loop's true gain crossover and phase margin are computed and printed.
@@ -73,6 +75,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     k.add_argument("--plant-tau", type=float, required=True, metavar="T")
     k.add_argument("--json", action="store_true")
     k.set_defaults(_run=run_kessler)
+    ap = sub.add_parser(
+        "approx",
+        help="error of every realisation of s^A (CRONE, Oustaloup, Tustin/ZOH, GL, constant-cost)",
+    )
+    ap.add_argument(
+        "--exponent",
+        type=float,
+        required=True,
+        metavar="A",
+        help="s^A: -0.95 for Dulf's integral, 0.05 for its split part",
+    )
+    ap.add_argument(
+        "--band",
+        type=float,
+        nargs=2,
+        default=(0.3, 30.0),
+        metavar=("WB", "WH"),
+        help="rad/s (default 0.3 30)",
+    )
+    ap.add_argument(
+        "--order", type=int, default=2, metavar="N", help="crone1 pairs / Oustaloup N (default 2)"
+    )
+    ap.add_argument("--period", type=float, default=0.001, metavar="T", help="s (default 0.001)")
+    ap.add_argument(
+        "--memory",
+        type=int,
+        default=10000,
+        metavar="L",
+        help="GL memory in samples (default 10000)",
+    )
+    ap.add_argument("--prewarp", type=float, metavar="W", help="Tustin prewarp frequency, rad/s")
+    ap.add_argument("--json", action="store_true")
+    ap.set_defaults(_run=run_approx)
     c = sub.add_parser("cdm", help="CDM PID of Ma & Hori eq. (14) on the two-inertia model")
     for name in ("jm", "jg", "jl"):
         c.add_argument(f"--{name}", type=float, required=True, help="kg m^2")
@@ -162,4 +197,42 @@ def run_cdm(args: argparse.Namespace) -> int:
     else:
         print("CDM PID (Ma & Hori eq. 14, two-inertia J_M = Jm + Jg, J_L = Jl):")
         print(f"  Kp = {d['kp']:.6g}   Ki = {d['ki']:.6g}   Kd = {d['kd']:.6g}")
+    return 0
+
+
+def run_approx(args: argparse.Namespace) -> int:
+    try:
+        rows = compare_realisations(
+            args.exponent,
+            args.period,
+            band=tuple(args.band),
+            order=args.order,
+            memory=args.memory,
+            prewarp=args.prewarp,
+        )
+    except (DesignError, ValueError) as exc:
+        return _fail(args, exc)
+    if args.json:
+        print(
+            json.dumps(
+                [
+                    {
+                        "realisation": name,
+                        "max_mag_db": e.max_mag_db,
+                        "max_phase_deg": e.max_phase_deg,
+                        "dc_gain": e.dc_gain,
+                    }
+                    for name, e in rows
+                ],
+                indent=2,
+            )
+        )
+        return 0
+    wb, wh = args.band
+    print(
+        f"s^{args.exponent:g} over [{wb:g}, {wh:g}] rad/s, T = {args.period:g} s: error against (jw)^{args.exponent:g}"
+    )
+    print(f"  {'realisation':<30} {'max |mag| dB':>13} {'max |phase| deg':>16} {'DC gain':>12}")
+    for name, e in rows:
+        print(f"  {name:<30} {e.max_mag_db:>13.3f} {e.max_phase_deg:>16.3f} {e.dc_gain:>12.6g}")
     return 0

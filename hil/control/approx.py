@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 
 @dataclass(frozen=True)
@@ -129,12 +129,44 @@ def discretise(
             fs = prewarp / (2.0 * math.tan(prewarp * period / 2.0))
         zd, pd, kd = signal.bilinear_zpk(g.zeros, g.poles, g.gain, fs)
     elif method == "zoh":
-        num, den = g.tf()
-        numd, dend, _ = signal.cont2discrete((num, den), period, method="zoh")
-        zd, pd, kd = signal.tf2zpk(np.atleast_1d(np.squeeze(numd)), dend)
+        zd, pd, kd = _zoh_zpk(g, period)
     else:
         raise ValueError(f"discretisation must be 'tustin' or 'zoh', got {method!r}")
     return signal.zpk2sos(zd, pd, kd, pairing="nearest")
+
+
+def _zoh_zpk(g: Zpk, period: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """ZOH without polynomials: the poles and zeros cluster near z = 1 (e.g. 0.9997 ..
+    0.97 at T = 1 ms), where roots of expanded polynomials lose the DC gain (an Oustaloup
+    N = 2 came out 11 % off). Instead: a cascade of first-order sections
+    (s - z)/(s - p) = 1 + (p - z)/(s - p) as a bidiagonal state space, its exact ZOH, the
+    discrete zeros as generalised eigenvalues of the Rosenbrock pencil, poles exp(p T), and
+    the gain that keeps the continuous DC gain (ZOH preserves it)."""
+    zs, ps = np.asarray(g.zeros), np.asarray(g.poles)
+    if zs.size != ps.size or np.any(np.iscomplex(zs)) or np.any(np.iscomplex(ps)):
+        raise ValueError("ZOH here handles biproper approximants with real zeros and poles")
+    zs, ps = np.real(zs), np.real(ps)
+    n = ps.size
+    a = np.zeros((n, n))
+    b = np.zeros((n, 1))
+    c = np.zeros((1, n))
+    # section i: x_i' = p_i x_i + v_i, out_i = (p_i - z_i) x_i + v_i, v_{i+1} = out_i
+    for i in range(n):
+        a[i, i] = ps[i]
+        for j in range(i):  # v_i = u + sum_{j<i} (p_j - z_j) x_j
+            a[i, j] = ps[j] - zs[j]
+        b[i, 0] = 1.0
+    c[0, :] = ps - zs
+    d = np.array([[1.0]])
+    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), period, method="zoh")
+    pencil_a = np.block([[ad, bd], [cd, dd]])
+    pencil_b = np.block([[np.eye(n), np.zeros((n, 1))], [np.zeros((1, n)), np.zeros((1, 1))]])
+    zd = linalg.eigvals(pencil_a, pencil_b)
+    zd = np.real_if_close(zd[np.isfinite(zd)], tol=1e6)
+    pd = np.exp(ps * period)
+    dc = g.dc_gain
+    kd = dc * float(np.real(np.prod(1.0 - pd) / np.prod(1.0 - zd)))
+    return zd, pd, kd
 
 
 class SosFilter:
@@ -209,9 +241,24 @@ def gl_response(a: float, w: np.ndarray, period: float, memory: int) -> np.ndarr
     """T^-a sum_{j<=L} c_j exp(-j w T j): the short-memory GL operator's response."""
     from hil.control.fractional import gl_coefficients
 
-    c = gl_coefficients(a, memory) * period ** (-a)
-    zinv = np.exp(-1j * np.outer(np.asarray(w, dtype=float) * period, np.arange(memory + 1)))
-    return zinv @ c
+    return fir_response(gl_coefficients(a, memory) * period ** (-a), w, period)
+
+
+def impulse_response(op, n: int) -> np.ndarray:
+    """The first n samples of a streaming operator's response to a unit impulse (from rest)."""
+    op.reset()
+    h = np.empty(n)
+    h[0] = op.step(1.0)
+    for i in range(1, n):
+        h[i] = op.step(0.0)
+    op.reset()
+    return h
+
+
+def fir_response(h: np.ndarray, w: np.ndarray, period: float) -> np.ndarray:
+    """sum_j h_j exp(-j w T j): the response of an impulse response at z = exp(j w T)."""
+    zinv = np.exp(-1j * np.outer(np.asarray(w, dtype=float) * period, np.arange(h.size)))
+    return zinv @ h
 
 
 @dataclass(frozen=True)

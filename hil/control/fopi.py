@@ -21,6 +21,8 @@ anti-windup applies (:class:`~hil.control.base.IntegralLaw`).
 
 from __future__ import annotations
 
+import math
+
 from hil.control import approx
 from hil.control.base import IntegralLaw
 from hil.control.fractional import ConstantCostOperator, GLOperator
@@ -149,3 +151,46 @@ def make_fopi(
         return IntegralLaw(kp, ki, 0.0, period, pre=op, p_on_error=True)
     op = make_operator(-alpha, period, realisation, **kw)
     return FopiDirectLaw(kp, ki, op)
+
+
+def compare_realisations(
+    a: float,
+    period: float,
+    *,
+    band: tuple[float, float] = (0.3, 30.0),
+    order: int = 2,
+    memory: int = 10000,
+    prewarp: float | None = None,
+    n_freq: int = 200,
+) -> list[tuple[str, approx.ApproxError]]:
+    """The error of every realisation of s^a against (j w)^a over ``band``.
+
+    Continuous CRONE/Oustaloup, their Tustin and ZOH discretisations at period T, GL with
+    memory L and its constant-cost form (the last two from their impulse responses).
+    """
+    wb, wh = band
+    if wh >= math.pi / period:
+        raise ValueError(
+            f"band must end below the Nyquist frequency pi/T = {math.pi / period:.4g} rad/s"
+        )
+    w = approx.band_grid(wb, wh, n_freq)
+    rows: list[tuple[str, approx.ApproxError]] = []
+    for kind, make, n in (("crone1", approx.crone1, order), ("oustaloup", approx.oustaloup, order)):
+        g = make(a, wb, wh, n)
+        rows.append(
+            (f"{kind} n={n} continuous", approx.approximation_error(a, g.response(w), w, g.dc_gain))
+        )
+        for method in ("tustin", "zoh"):
+            sos = approx.discretise(g, period, method, prewarp if method == "tustin" else None)
+            f = approx.SosFilter(sos)
+            h = approx.sos_response(sos, w, period)
+            rows.append(
+                (f"{kind} n={n} {method}", approx.approximation_error(a, h, w, f.primed_gain))
+            )
+    for name, op in (
+        (f"gl L/T={memory}", GLOperator(a, period, memory)),
+        (f"constant_cost L/T={memory}", ConstantCostOperator(a, period, memory)),
+    ):
+        h = approx.fir_response(approx.impulse_response(op, memory + 1), w, period)
+        rows.append((name, approx.approximation_error(a, h, w, op.primed_gain)))
+    return rows
