@@ -13,6 +13,7 @@ first 150 ms (the system is chaotic: beyond ~0.3 s no two solvers agree point-wi
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -162,7 +163,7 @@ def _grazing_table() -> str:
     for k in (1, 4, 8, 16, 64):
         got, plant = run_plant(us, grid_points=k, x0=x0)
         err = np.abs(got[:, 1] - ref[:, 1]).max()
-        cells.append(f"s={1e3 / k:.4g} ms: {err:.1e} ({plant.events}/{crossings} switches)")
+        cells.append(f"s={1e3 / k:.4g} us: {err:.1e} ({plant.events}/{crossings} switches)")
     return "; ".join(cells)
 
 
@@ -193,15 +194,16 @@ def main() -> None:
             rounds=5,
             warmup=30,
         )
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plant.reset()
         for k in range(1000):
             plant.advance(DT, command(k, amp))
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         c.extra["crossings per simulated s"] = f"{plant.events}"
         c.extra["sim s per wall s (median advance)"] = (
             f"plant {DT / (c.case.median_us * 1e-6):.0f}x, DOP853 {DT / (c.baseline.median_us * 1e-6):.2f}x, "
-            f"plant whole 1 s run {1.0 / wall:.0f}x"
+            f"plant whole 1 s run {1.0 / wall:.0f}x ({1.0 / cpu:.0f}x per CPU second)"
         )
         if name.startswith("three_inertia backlash") or name.startswith("modular"):
             c.extra.update(_accuracy(rig, amp))
@@ -221,6 +223,7 @@ def main() -> None:
         for k in range(1000):
             base.advance(DT, command(k, amp))
 
+    cpu, wall = time.process_time(), time.perf_counter()
     c = compare_runs(
         "three_inertia backlash: 1 s run",
         run_plant_1s,
@@ -228,9 +231,14 @@ def main() -> None:
         run_base_1s,
         rounds=3,
     )
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     c.extra["sim s per wall s (median)"] = (
         f"plant {1e6 / c.case.median_us:.0f}x, DOP853 {1e6 / c.baseline.median_us:.2f}x"
     )
+    c.extra["load average (1 min) during the run"] = (
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    c.extra["CPU share of the wall time"] = f"{cpu / wall:.0%} (the rest: other processes)"
     c.extra["grazing convergence (speed error vs DOP853, max_step 5 us)"] = _grazing_table()
     c.extra["energy, zero input and damping"] = _energy_drift()
     comparisons.append(c)

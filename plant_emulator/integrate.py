@@ -43,10 +43,17 @@ class Region:
     guards: np.ndarray  # (g, n); may be (0, n): a region nothing leaves
 
 
-def taylor_order(m: np.ndarray, h: float, tol: float = 1e-17, max_order: int = 40) -> int:
+def taylor_order(
+    m: np.ndarray,
+    h: float,
+    tol: float = 1e-17,
+    max_order: int = 40,
+    exact: np.ndarray | None = None,
+) -> int:
     """Order after which Taylor terms of expm(m h) are below tol (row-relative); checked
     against scipy's expm (which itself is only good to ~1e-14 row-relative here)."""
-    exact = expm(m * h)
+    if exact is None:
+        exact = expm(m * h)
     scale = np.maximum(np.abs(exact).max(axis=1, keepdims=True), 1e-300)
     term = np.eye(m.shape[0])
     acc = term.copy()
@@ -65,6 +72,12 @@ class PiecewiseAffineFlow:
 
     ``grid_step_s`` is ``s``; ``grid_points`` is how many grid steps one precomputed block
     spans (a step of ``grid_points * s``, e.g. the 1 ms control period, costs one product).
+
+    ``next_region[r][i]``: the region after guard ``i`` of region ``r`` fails, when that
+    switch leaves the state alone (a backlash edge); ``None`` where ``transition`` must
+    decide (e.g. stick or slip). Known switches inside a grid interval take a fast path:
+    one precomputed polynomial in the switch time tau, the Taylor expansion of
+    ``expm(M' (s - tau)) expm(M tau)``, carries the state to the next grid point.
     """
 
     def __init__(
@@ -74,6 +87,7 @@ class PiecewiseAffineFlow:
         *,
         grid_step_s: float,
         grid_points: int,
+        next_region: Sequence[Sequence[int | None]] | None = None,
         max_events_per_step: int = 100_000,
     ) -> None:
         if grid_step_s <= 0 or grid_points < 1:
@@ -95,7 +109,10 @@ class PiecewiseAffineFlow:
         self._taylor: list[np.ndarray] = []
         self._order: list[int] = []
         for reg in self.regions:
-            phis = [np.eye(n)] + [expm(reg.m * (s * k)) for k in range(1, self.k_max + 1)]
+            # expm once; the grid points by products (rounding grows ~k eps, k <= K)
+            phis = [np.eye(n), expm(reg.m * s)]
+            for _ in range(2, self.k_max + 1):
+                phis.append(phis[-1] @ phis[1])
             self._phi.append(phis)
             g = reg.guards
             self._ng.append(g.shape[0])
@@ -104,7 +121,7 @@ class PiecewiseAffineFlow:
                 rows = [phis[k]] + [g @ phis[i] for i in range(1, k + 1)]
                 blocks.append(np.ascontiguousarray(np.vstack(rows)))
             self._block.append(blocks)
-            order = taylor_order(reg.m, s)
+            order = taylor_order(reg.m, s, exact=phis[1])
             self._order.append(order)
             terms = [np.eye(n)]
             for j in range(1, order + 1):
@@ -112,6 +129,52 @@ class PiecewiseAffineFlow:
             # one product gives the guard polynomials (guard-major) and the state's
             gpoly = [np.array([(g @ t)[i] for t in terms]) for i in range(g.shape[0])]
             self._taylor.append(np.ascontiguousarray(np.vstack(gpoly + terms)))
+        # guard polynomials on grid interval k of a block, from the block's start state
+        self._gpoly: list[list[np.ndarray]] = []
+        for r in range(len(self.regions)):
+            gt = self._taylor[r][: self._ng[r] * (self._order[r] + 1)]
+            self._gpoly.append(
+                [np.ascontiguousarray(gt @ self._phi[r][k]) for k in range(self.k_max)]
+            )
+        # fast switch: state and new guards at the next grid point, polynomial in tau
+        self._next = [list(row) for row in next_region] if next_region is not None else None
+        self._switch: dict[tuple[int, int], tuple[int, list[np.ndarray]]] = {}
+        if self._next is not None:
+            for r, row in enumerate(self._next):
+                for i, r2 in enumerate(row):
+                    if r2 is not None:
+                        self._switch[(r, i)] = self._switch_poly(r, r2)
+
+    def _switch_poly(self, r: int, r2: int) -> tuple[int, list[np.ndarray]]:
+        """(order, [k] -> stacked Q_j Phi_r(k s)) with sum_j tau^j Q_j = expm(M2 (s-tau)) expm(M tau)
+        and rows of each Q_j: the state, then region r2's guards."""
+        s, n = self.s, self.n
+        m1, m2 = self.regions[r].m, self.regions[r2].m
+        g2 = self.regions[r2].guards
+        exact = self._phi[r][1]  # the polynomial at tau = s
+        phi2 = self._phi[r2][1]
+        pa, pb = [np.eye(n)], [np.eye(n)]
+        cs = [np.eye(n)]
+        scale = np.maximum(np.abs(exact).max(axis=1, keepdims=True), 1e-300)
+        for j in range(1, 60):
+            pa.append(pa[-1] @ (-m2) / j)
+            pb.append(pb[-1] @ m1 / j)
+            cj = sum(pa[a] @ pb[j - a] for a in range(j + 1))
+            cs.append(cj)
+            if np.all(np.abs(phi2 @ cj) * s**j <= 1e-17 * scale):
+                break
+        else:
+            raise ValueError("switch polynomial did not converge (grid step too long)")
+        order = len(cs) - 1
+        approx = phi2 @ sum(c * s**j for j, c in enumerate(cs))
+        if not np.all(np.abs(approx - exact) <= 1e-11 * scale):
+            raise ValueError("switch polynomial and expm disagree")
+        q = [np.vstack([phi2 @ c, g2 @ phi2 @ c]) for c in cs]
+        per_k = [
+            np.ascontiguousarray(np.vstack([qj @ self._phi[r][k] for qj in q]))
+            for k in range(self.k_max)
+        ]
+        return order, per_k
 
     # ------------------------------------------------------------------ flow
     def flow(self, z: np.ndarray, region: int, t_s: float) -> tuple[np.ndarray, int]:
@@ -140,11 +203,20 @@ class PiecewiseAffineFlow:
                     continue
                 ng = self._ng[region]
                 first = next(i for i, v in enumerate(gvals) if v < 0.0) // ng  # sample index - 1
+                ends = gvals[first * ng : (first + 1) * ng]  # guards at the interval's end
+                if self._switch:
+                    done = self._fast_switch(z, region, first, ends)
+                    if done is not None:
+                        z, region = done
+                        events += 1
+                        remaining -= (first + 1) * s
+                        if abs(remaining) <= tiny:
+                            remaining = 0.0
+                        continue
                 if first:
                     z = self._phi[region][first] @ z
                     remaining -= first * s
                 h = s
-                ends = gvals[first * ng : (first + 1) * ng]  # guards at the interval's end
             else:
                 h = remaining
                 ends = None
@@ -183,6 +255,40 @@ class PiecewiseAffineFlow:
                 )
         self.events += events
         return z, region
+
+    def _fast_switch(
+        self, z: np.ndarray, region: int, k: int, ends: list[float]
+    ) -> tuple[np.ndarray, int] | None:
+        """One known switch inside grid interval k of a block starting at state z: the state
+        at the interval's end in the new region, or None (not a known switch, or a second
+        switch before the interval ends: the general path takes over)."""
+        order = self._order[region]
+        gl = (self._gpoly[region][k] @ z).tolist()
+        tau = 0.0
+        guard = -1
+        for i, g_end in enumerate(ends):
+            if g_end >= 0.0:
+                continue
+            c = gl[i * (order + 1) : (i + 1) * (order + 1)]
+            t_root = _first_negative(c, self.s if guard < 0 else tau, g_end if guard < 0 else None)
+            if t_root is not None and (guard < 0 or t_root < tau):
+                tau, guard = t_root, i
+        if guard < 0:
+            return None
+        sw = self._switch.get((region, guard))
+        if sw is None:
+            return None
+        r2 = self._next[region][guard]
+        qorder, per_k = sw
+        n = self.n
+        q = (per_k[k] @ z).reshape(qorder + 1, -1)
+        powers = [1.0]
+        for _ in range(qorder):
+            powers.append(powers[-1] * tau)
+        v = np.array(powers) @ q
+        if v.shape[0] > n and min(v[n:].tolist()) < 0.0:
+            return None  # the new region is left again before the grid point
+        return v[:n], r2
 
 
 def _value_slope(c: list[float], t: float) -> tuple[float, float]:

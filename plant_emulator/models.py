@@ -281,8 +281,20 @@ class Plant:
             m, guards, kinds = self._region(b, f)
             regions.append(Region(m, guards))
             self._guard_kind.append(kinds)
+        # switches that leave the state alone (backlash edges, break-away) are known ahead
+        next_region = [
+            [
+                self._index[(v, f)] if k == "b" else self._index[(b, v)] if k == "f" else None
+                for k, v in kinds
+            ]
+            for (b, f), kinds in zip(self._keys, self._guard_kind, strict=True)
+        ]
         self._flow = PiecewiseAffineFlow(
-            regions, self._transition, grid_step_s=grid_step_s, grid_points=grid_points
+            regions,
+            self._transition,
+            grid_step_s=grid_step_s,
+            grid_points=grid_points,
+            next_region=next_region,
         )
         self._rad_per_count = encoder.rad_per_count * encoder.gear_ratio
         self._mask = (1 << encoder.counter_bits) - 1
@@ -414,11 +426,16 @@ class Plant:
         self._region_i = self._index[(b, f)]
 
     def advance(self, dt_s: float, u: float) -> None:
-        """Hold command ``u`` for ``dt_s`` seconds (drive saturation and lag inside)."""
+        """Hold command ``u`` for ``dt_s`` seconds (drive saturation and lag inside).
+
+        A non-finite command raises ValueError (the caller decides what a drive does
+        with garbage; the plant never integrates it)."""
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         lim = self.drive.limit
         u = float(u)
+        if not math.isfinite(u):
+            raise ValueError(f"command must be finite, got {u}")
         self._u_cmd = u
         if u > lim:
             us, self._saturated = lim, True

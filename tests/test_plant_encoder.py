@@ -134,6 +134,9 @@ def test_reset_and_bad_dt() -> None:
         plant.advance(0.0, 1.0)
     with pytest.raises(ValueError):
         plant.advance(-1e-3, 1.0)
+    with pytest.raises(ValueError):
+        plant.advance(1e-3, float("nan"))
+    assert plant.time_s == 0.0
 
 
 def test_counts_fit_i32_at_the_default_width() -> None:
