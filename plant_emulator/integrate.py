@@ -11,10 +11,17 @@ A step of any length T is cut into whole grid steps and one remainder ``rho < s`
 * whole grid steps: one matrix-vector product gives the end state *and* every guard
   (the linear functions that say "still in this region") at each grid point in between;
 * the remainder and the interval in which a guard first went negative use the Taylor
-  polynomial of the flow, whose order is chosen at build time so that it equals
-  ``expm`` to ~1e-15; the switch time is the polynomial's root (Newton, bracketed);
+  polynomial of the flow, whose order is chosen at build time so that its terms fall
+  below 1e-17 (checked against expm); the switch time is the polynomial's root
+  (quadratic start, bracketed Newton);
 * at the switch the region changes (a transition callback may also change the state,
-  e.g. zero the motor speed when Coulomb friction makes it stick) and integration goes on.
+  e.g. zero the motor speed when Coulomb friction makes it stick) and integration goes on;
+* fast path for switches known in advance (backlash edges): one precomputed polynomial
+  in the switch time tau, the Taylor expansion of ``expm(M' (s - tau)) expm(M tau)``
+  (order chosen so its terms fall below 1e-17, checked against expm at tau = s), takes
+  the state from the interval start to the next grid point in the new region, with the
+  new region's guards there; if one of them already failed (a second switch inside the
+  same interval) the general path above takes over.
 
 What is not exact: an excursion across a region edge that starts and ends between two
 grid points (a grazing contact shorter than ``s``) is not seen. Its depth is at most
@@ -25,6 +32,7 @@ an independent DOP853 solution with events as ``s`` shrinks.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -202,7 +210,10 @@ class PiecewiseAffineFlow:
                     remaining = 0.0 if last else remaining - k * s
                     continue
                 ng = self._ng[region]
-                first = next(i for i, v in enumerate(gvals) if v < 0.0) // ng  # sample index - 1
+                for first, v in enumerate(gvals):  # noqa: B007 - the index is the result
+                    if v < 0.0:
+                        break
+                first //= ng  # grid interval (sample index - 1) where a guard first failed
                 ends = gvals[first * ng : (first + 1) * ng]  # guards at the interval's end
                 if self._switch:
                     done = self._fast_switch(z, region, first, ends)
@@ -337,8 +348,16 @@ def _first_negative(c: list[float], h: float, g_end: float | None = None) -> flo
     elif g0 < 0.0:
         return 0.0
     a, b = 0.0, h  # g(a) >= 0 (or entering), g(b) < 0
-    t = h * g0 / (g0 - g_end)
-    if t <= 0.0:
+    t = h * g0 / (g0 - g_end)  # secant, improved by the quadratic part where it has a root
+    c1, c2 = c[1], c[2]
+    disc = c1 * c1 - 4.0 * c2 * g0
+    if c2 != 0.0 and disc >= 0.0:
+        q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
+        for r in (q / c2, g0 / q if q != 0.0 else -1.0):
+            if 0.0 < r < h:
+                t = r
+                break
+    if not 0.0 < t < h:
         t = 0.5 * h
     for _ in range(60):
         gt, d = _value_slope(c, t)
@@ -349,8 +368,10 @@ def _first_negative(c: list[float], h: float, g_end: float | None = None) -> flo
         t_new = t - gt / d if d != 0.0 else 0.5 * (a + b)
         if not (a < t_new < b):
             t_new = 0.5 * (a + b)
-        # Newton converges quadratically here: a step of 1e-8 h leaves an error ~1e-16 h
-        if abs(t_new - t) <= 1e-8 * h or b - a <= 1e-15 * h:
+        # Newton converges quadratically here: a step of 1e-6 h leaves an error ~1e-12 h.
+        # That is plenty: the vector field is continuous at a backlash edge, so a switch
+        # time error dt moves the state by O(dt^2) only (O(dt) with mesh damping cg).
+        if abs(t_new - t) <= 1e-6 * h or b - a <= 1e-15 * h:
             return t_new
         t = t_new
     return t
