@@ -1,0 +1,129 @@
+"""`hil run CONFIG [bus args]`: the control loop against a rig (or `hil emulate`) on a real bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from hil.cli import add_bus_arguments
+from hil.commands.sim import (
+    Progress,
+    Stopper,
+    add_common_arguments,
+    checked_duration,
+    open_log,
+    print_summary,
+    summary,
+)
+from hil.config import load_config
+
+HELP = "run the control daemon against a rig on a CAN bus (rig PC / vcan)"
+DESCRIPTION = """\
+Run CONFIG's experiment against the rig on a CAN bus: SYNC at each absolute deadline on
+CLOCK_MONOTONIC, wait timing.encoder_timeout_s for ENCODER, controller, COMMAND; every cycle,
+frame, event and 1 Hz timing statistics go to one MCAP under logging.dir. A latched rig fault
+is cleared with the fault-reset edge before the drive is enabled; any stop (end, SIGINT,
+SIGTERM, FAULT, error) sends a mode-0 COMMAND last. timing.realtime (SCHED_FIFO, affinity,
+mlockall, timer slack, GIL switch interval) is applied where allowed; what fails is a warning.
+--lockstep runs against `hil emulate --lockstep` as fast as it answers (simulated clock, no
+deadlines; a rig silent for timing.lockstep_abort_s of wall time is a FAULT).
+The bus comes from the config's bus section, overridden by -i/-c/-b, with python-can's config
+file and CAN_* environment filling in the rest.
+Exit status: 0 when the run ends (or SIGINT/SIGTERM stops it), 1 on a FAULT, a lost bus or an
+error, 2 for a bad config, a plan above bus.max_bus_load or a bus that cannot be opened."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", help="YAML experiment config")
+    add_bus_arguments(parser)
+    add_common_arguments(parser)
+    parser.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="simulated clock: next cycle as soon as the last is done (rig: hil emulate --lockstep)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.bus import BusLost, BusOpenError, RigBus, bus_kwargs_from, open_bus
+    from drivers.protocol import DAEMON_RX, Protocol
+    from hil.loop import ControlLoop, bus_load, check_bus_load
+    from hil.mcaplog import CONFIG, config_record
+    from hil.timing import MonotonicClock, SimulatedClock, apply_realtime
+
+    wall0 = time.perf_counter()
+    cfg = load_config(args.config)
+    duration = checked_duration(cfg, args.duration)
+    bitrate = getattr(args, "bitrate", None) or cfg.bus.bitrate
+    proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
+    check_bus_load(bus_load(proto, cfg.timing.period_s, bitrate), cfg.bus.max_bus_load)
+    kwargs = bus_kwargs_from(
+        interface=cfg.bus.interface,
+        channel=cfg.bus.channel,
+        bitrate=cfg.bus.bitrate,
+        context=cfg.bus.context,
+        namespace=args,
+    )
+    sink = open_log(args, cfg, duration, "hil run")
+    try:
+        raw_bus = open_bus(**kwargs)
+    except BusOpenError as exc:
+        sink.close()
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
+    progress = Progress(f"hil run {Path(args.config).name}", args.quiet or args.json)
+    result = None
+    log = None
+    error = ""
+    try:
+        sink.put(
+            CONFIG, config_record(cfg, source=str(args.config)), None if not args.lockstep else 0
+        )
+        bus = RigBus(
+            raw_bus,
+            can_filters=proto.filters(DAEMON_RX),
+            receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
+        )
+        clock = SimulatedClock() if args.lockstep else MonotonicClock()
+        loop = ControlLoop(
+            cfg,
+            bus,
+            clock,
+            sink=sink,
+            duration_s=duration,
+            on_progress=progress,
+            protocol=proto,
+            bitrate=bitrate,
+        )
+        if not args.lockstep:
+            rep = apply_realtime(cfg.timing.realtime)
+            for what in rep.applied:
+                loop.event("info", f"realtime: {what}")
+            for what in rep.warnings:
+                loop.event("warning", f"realtime: {what}")
+        loop.event("info", f"bus: {raw_bus.channel_info}")
+        with Stopper() as stop:
+            loop.should_stop = stop
+            try:
+                result = loop.run()
+            except BusLost as exc:
+                result = loop.result
+                error = str(exc)
+    finally:
+        progress.done()
+        res = sink.close()
+        log = res if res.path is not None else None
+        raw_bus.shutdown()
+    if error:
+        result.state, result.reason = "error", error
+    s = summary(
+        cfg, result, config_path=str(args.config), log=log, wall_s=time.perf_counter() - wall0
+    )
+    if args.json:
+        print(json.dumps(s, indent=1, default=str))
+    else:
+        print_summary(s, "run")
+    return 0 if result.state in ("finished", "stopped") else 1

@@ -1,0 +1,165 @@
+"""``hil sim``'s wiring: the daemon loop and the emulator in one process, lockstep.
+
+Both sides sit on python-can's ``virtual`` interface (one private channel per run), each
+with its own bus object, so every frame is a real ``can.Message`` through python-can. The
+rig answers *inside* the daemon's ``send``: :class:`InProcessRig` hands each frame the
+emulator receives to ``Emulator.handle`` at once, so ENCODER(n) is queued before the loop
+looks for it, and nothing waits on a thread or the wall clock. Run twice, the control
+fields are equal bit for bit.
+
+One clock for both sides: the emulator's watchdogs and heartbeat read the loop's simulated
+clock here (in ``hil emulate`` they read CLOCK_MONOTONIC). A wall-clock watchdog in one
+process would trip on a pause of the simulation (a GC, a slow disk) and make runs differ.
+"""
+
+from __future__ import annotations
+
+import uuid
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+
+from drivers.bus import RigBus
+from drivers.protocol import DAEMON_RX, Protocol
+from hil.loop import COMMAND_MODES, ControlLoop, LoopResult
+from hil.mcapio.sink import NullSink, Sink
+from hil.schema import ConfigError
+from hil.timing import SimulatedClock
+from plant_emulator.emulator import Emulator, EmulatorSettings
+from plant_emulator.models import make_plant
+
+PLANT_STATE = "/plant/state"
+
+
+def check_sim_config(cfg) -> EmulatorSettings:
+    """Emulator settings for a lockstep sim of ``cfg``; ConfigError for what cannot run."""
+    try:
+        settings = EmulatorSettings.from_config(cfg, plant_clock="lockstep")
+    except ValueError as exc:
+        raise ConfigError("timing.computation_delay_s", cfg.command_delay_s, str(exc)) from None
+    want = COMMAND_MODES[cfg.limits.command_mode]
+    if want != settings.command_mode:
+        raise ConfigError(
+            "limits.command_mode",
+            cfg.limits.command_mode,
+            f"does not match the rig: a {cfg.rig.model.type} model takes "
+            f"{'voltage' if settings.command_mode == 'voltage' else 'torque'} commands",
+        )
+    return settings
+
+
+class InProcessRig:
+    """The emulator behind a virtual bus, answering inside the daemon's ``send``.
+
+    ``tamper(msg) -> msg | None`` (tests) sees every frame the rig sends: return it, a
+    changed frame, or None to drop it (a lost ENCODER, a malformed frame).
+    """
+
+    def __init__(
+        self,
+        cfg,
+        clock: SimulatedClock,
+        *,
+        settings: EmulatorSettings | None = None,
+        on_state: Callable[[dict], object] | None = None,
+        tamper: Callable[[can.Message], can.Message | None] | None = None,
+        seed: int = 0,
+        protocol: Protocol | None = None,
+    ):
+        settings = settings or check_sim_config(cfg)
+        channel = f"hil-sim-{uuid.uuid4().hex}"
+        self._clock = clock
+        proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
+        self._daemon_raw = can.Bus(interface="virtual", channel=channel)
+        self._rig_raw = can.Bus(interface="virtual", channel=channel)
+        self.daemon = RigBus(self._daemon_raw, can_filters=proto.filters(DAEMON_RX))
+        self.plant = make_plant(cfg.rig, cfg.encoder, seed=seed)
+        self.emulator = Emulator(
+            settings, self.plant, on_state=on_state, clock=clock.now_s, protocol=proto
+        )
+        self._tamper = tamper
+        self.stats = self.daemon.stats
+        for m in self.emulator.start(clock.now_s()):
+            self._rig_send(m)
+
+    def _rig_send(self, msg: can.Message) -> None:
+        if self._tamper is not None:
+            msg = self._tamper(msg)
+            if msg is None:
+                return
+        self._rig_raw.send(msg)
+
+    def _pump(self) -> None:
+        now = self._clock.now_s()
+        emu = self.emulator
+        while (msg := self._rig_raw.recv(0.0)) is not None:
+            for out in emu.handle(msg, now):
+                self._rig_send(out)
+        for out in emu.poll(now):
+            self._rig_send(out)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> bool:
+        ok = self.daemon.send(msg, timeout)
+        self._pump()
+        return ok
+
+    def recv(self, timeout: float | None) -> can.Message | None:
+        return self.daemon.recv(0.0)  # the answers are already queued
+
+    def shutdown(self) -> None:
+        self._rig_raw.shutdown()
+        self._daemon_raw.shutdown()
+
+
+@dataclass
+class SimRun:
+    """A finished ``hil sim``: the loop's result, the true motor speed per cycle, the rig."""
+
+    result: LoopResult
+    true_speed: array
+    emulator_counters: dict
+
+
+def run_sim(
+    cfg,
+    sink: Sink | None = None,
+    *,
+    duration_s: float | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    on_progress: Callable[[int, int], object] | None = None,
+    tamper: Callable[[can.Message], can.Message | None] | None = None,
+    seed: int = 0,
+) -> SimRun:
+    """One lockstep run of ``cfg`` in this process; the caller owns (and closes) ``sink``."""
+    sink = sink or NullSink()
+    settings = check_sim_config(cfg)
+    clock = SimulatedClock()
+    proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
+    true_speed = array("d")
+
+    def on_state(rec: dict) -> None:
+        true_speed.append(rec.get("motor_speed_rad_s", float("nan")))
+        sink.put(PLANT_STATE, rec, round(rec["plant_time_s"] * 1e9))
+
+    loop = ControlLoop(  # checks the bus load before the rig exists
+        cfg,
+        None,
+        clock,
+        sink=sink,
+        duration_s=duration_s,
+        should_stop=should_stop,
+        on_progress=on_progress,
+        protocol=proto,
+        answers_synchronously=True,
+    )
+    rig = InProcessRig(
+        cfg, clock, settings=settings, on_state=on_state, tamper=tamper, seed=seed, protocol=proto
+    )
+    loop.bus = rig
+    try:
+        result = loop.run()
+    finally:
+        rig.shutdown()
+    return SimRun(result, true_speed, rig.emulator.counters())
