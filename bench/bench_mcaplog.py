@@ -9,6 +9,7 @@ synchronously in the loop (the baseline). Targets (issue 6): ``put`` <= 5 us p99
 from __future__ import annotations
 
 import itertools
+import os
 import sys
 import tempfile
 import time
@@ -24,6 +25,7 @@ from hil.mcapio.meta import run_metadata
 from hil.mcapio.sink import open_sink
 
 PERIOD_S = 0.001
+FIFO_PRIORITY = 20
 
 
 def cycle_record(seq: int, rng: np.random.Generator) -> dict:
@@ -149,12 +151,26 @@ def _loop(sink, n: int, rng: np.random.Generator, speedup: int) -> tuple[np.ndar
     return late, cost
 
 
+def _realtime(on: bool) -> bool:
+    """SCHED_FIFO for this thread, as the daemon runs on a rig PC (the loop sleeps ~90 % of the
+    time, so this cannot starve the shared machine); False where not permitted."""
+    try:
+        if on:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
 def bench_loop(
     tmp: Path, rng: np.random.Generator, switch_s: float, n: int, speedup: int
 ) -> list[Comparison]:
     """Wake lateness of a 1 kHz loop, per writer; baseline: writing inline in the loop."""
     old = sys.getswitchinterval()
     sys.setswitchinterval(switch_s)
+    fifo = _realtime(True)
     try:
         res: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for kind in ("inline", "thread", "process"):
@@ -164,7 +180,8 @@ def bench_loop(
             res[kind + "_dropped"] = r.dropped  # type: ignore[assignment]
     finally:
         sys.setswitchinterval(old)
-    tag = f"{3 * speedup} rec/cycle, switch {switch_s * 1e3:g} ms"
+        _realtime(False)
+    tag = f"{3 * speedup} rec/cycle, switch {switch_s * 1e3:g} ms{', FIFO' if fifo else ''}"
     out = []
     for kind in ("thread", "process"):
         c = Comparison(
@@ -193,14 +210,21 @@ def bench_throughput(tmp: Path, rng: np.random.Generator, n: int) -> Comparison:
     for kind in ("process", "thread", "inline"):
         sink = open_sink(tmp, _cfg(queue_size=n + 16), run_name=f"tp_{kind}", writer=kind)
         t0 = time.perf_counter()
+        cpu0 = time.thread_time()
         for i in range(n):
             sink.put("/hil/cycle", recs[i % 2000])
         t_put = time.perf_counter() - t0
+        cpu_put = time.thread_time() - cpu0
         r = sink.close()
         dt = time.perf_counter() - t0
         assert r.dropped == 0 and r.counts["/hil/cycle"] == n, r
         times[kind] = dt
         times[kind + "_put"] = t_put
+        # writer capacity from CPU time (robust on a loaded machine): records per CPU second
+        times[kind + "_cpu"] = cpu_put + (
+            time.thread_time() - cpu0 - cpu_put if kind == "inline" else r.writer_cpu_s
+        )
+        times[kind + "_put_cpu"] = cpu_put
     c = Comparison(
         Stats(
             "throughput: writer process, s per 1e5 records", 1, *(times["process"] * 1e11 / n,) * 4
@@ -211,6 +235,16 @@ def bench_throughput(tmp: Path, rng: np.random.Generator, n: int) -> Comparison:
     c.extra["records/s (thread writer, end to end)"] = f"{n / times['thread']:,.0f}"
     c.extra["records/s (inline, synchronous)"] = f"{n / times['inline']:,.0f}"
     c.extra["records/s accepted by put (process)"] = f"{n / times['process_put']:,.0f}"
+    c.extra["writer capacity, records per CPU second: process writer"] = (
+        f"{n / (times['process_cpu'] - times['process_put_cpu']):,.0f} "
+        f"(producer side: {n / times['process_put_cpu']:,.0f} puts per CPU second)"
+    )
+    c.extra["writer capacity, records per CPU second: thread writer"] = (
+        f"{n / (times['thread_cpu'] - times['thread_put_cpu']):,.0f}"
+    )
+    c.extra["records per CPU second: inline (serialise + write in the loop)"] = (
+        f"{n / times['inline_cpu']:,.0f}"
+    )
     c.extra["(times in the table are us per 1e5 records)"] = ""
     return c
 

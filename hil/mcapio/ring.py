@@ -124,19 +124,28 @@ class Ring:
         rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
         done = 0
         while rpos < wpos and done < limit:
-            head = self._read(data, rpos % cap, 8, cap)
-            n, crc = _FRAME.unpack(head)
+            start = rpos % cap
+            if start + 8 <= cap:
+                n, crc = _FRAME.unpack_from(data, start)
+            else:
+                n, crc = _FRAME.unpack(self._read(data, start, 8, cap))
             if n + 8 > wpos - rpos:
                 break  # header not visible yet
-            payload = self._read(data, (rpos + 8) % cap, n, cap)
+            first = (start + 8) % cap
+            # zero-copy view unless the payload wraps around the end of the ring
+            payload = (
+                data[first : first + n] if first + n <= cap else self._read(data, first, n, cap)
+            )
             if zlib.crc32(payload) != crc:
                 break  # bytes not visible yet: read again on the next drain
             item = pickle.loads(payload)
             rpos += n + 8
             rcount += 1
             done += 1
-            _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
+            if not done & 63:  # free the space in batches, not per record
+                _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
             handle(item)
+        _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
         return done
 
     @staticmethod

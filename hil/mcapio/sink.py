@@ -65,6 +65,7 @@ class SinkResult:
     counts: dict[str, int] = field(default_factory=dict)
     bytes: int = 0
     error: str = ""
+    writer_cpu_s: float = 0.0  # CPU time the writer process or thread used (0: not measured)
 
 
 class Sink:
@@ -240,6 +241,7 @@ class ProcessSink(Sink):
             counts=summary.get("counts", {}),
             bytes=summary.get("bytes", 0),
             error=error,
+            writer_cpu_s=summary.get("writer_cpu_s", 0.0),
         )
         if error:
             log.warning("MCAP log %s is unfinished (%s); `hil log recover` it", self.path, error)
@@ -271,6 +273,7 @@ class ThreadSink(Sink):
         self._dropped = 0
         self._stop = threading.Event()
         self._error = ""
+        self._cpu_s = self._cpu0 = 0.0
         self._result: SinkResult | None = None
         self._stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
         meta = {"hil": {**run_metadata(), "writer": "thread"}}
@@ -303,6 +306,10 @@ class ThreadSink(Sink):
         return len(self._queue)
 
     def _run(self) -> None:
+        with contextlib.suppress(AttributeError, OSError):  # this thread only (tid 0)
+            if os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        self._cpu0 = time.thread_time()
         try:
             self._loop()
         except Exception as exc:  # e.g. disk full: keep the error for close()
@@ -322,6 +329,7 @@ class ThreadSink(Sink):
                 if self._stop.is_set() and not q:
                     return
                 self._stop.wait(0.005)
+            self._cpu_s = time.thread_time() - self._cpu0
 
     def close(self) -> SinkResult:
         if self._result is not None:
@@ -346,6 +354,7 @@ class ThreadSink(Sink):
             counts=summary.get("counts", dict(self._mf.counts)),
             bytes=summary.get("bytes", 0),
             error=self._error,
+            writer_cpu_s=self._cpu_s,
         )
         if self._error:
             log.warning(
@@ -393,7 +402,12 @@ class InlineSink(Sink):
             summary = self._pump.finish({"close_reason": "close"})
             self._stream.close()
             self._result = SinkResult(
-                self.path, True, summary["records_written"], 0, summary["counts"], summary["bytes"]
+                self.path,
+                True,
+                summary["records_written"],
+                0,
+                summary["counts"],
+                summary["bytes"],
             )
         return self._result
 

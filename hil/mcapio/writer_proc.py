@@ -5,7 +5,8 @@ parent, so path errors surface there), the shared ring and a control socket. It 
 ring, sleeping on the control socket between batches; a ``close`` line or the socket's EOF
 (the parent died, even by SIGKILL) makes it drain the ring and finish a valid file. SIGINT
 is ignored (a terminal's Ctrl-C is the parent's to handle); SIGTERM finishes the file within
-a few seconds even if the parent never closes.
+a few seconds even if the parent never closes. It drops a real-time scheduling policy and CPU pinning inherited from
+the daemon (SCHED_OTHER, all CPUs), so it never competes with the loop.
 """
 
 from __future__ import annotations
@@ -28,9 +29,20 @@ IDLE_S = 0.005  # sleep between empty polls of the ring
 TERM_GRACE_S = 3.0
 
 
+def normal_scheduling() -> None:
+    """Drop a real-time policy and CPU pinning inherited from the daemon: the writer must
+    never preempt the loop, and should run on whichever core is free."""
+    with contextlib.suppress(AttributeError, OSError):
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+
+
 def main(argv: list[str]) -> int:
     file_fd, ring_fd, ctl_fd = (int(a) for a in argv[:3])
     args = json.loads(argv[3])
+    normal_scheduling()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     term_at: list[float] = []
     signal.signal(signal.SIGTERM, lambda *_: term_at.append(time.monotonic() + TERM_GRACE_S))
@@ -50,6 +62,7 @@ def main(argv: list[str]) -> int:
     )
     pump = Pump(mf, lambda: ring.dropped)
     reason = "close"
+    cpu0 = time.process_time()  # start-up (imports, metadata) is not the writer's load
     ctl.sendall(b'{"ready": true}\n')
     while True:
         n = ring.drain(pump.handle)
@@ -79,6 +92,7 @@ def main(argv: list[str]) -> int:
     while ring.drain(pump.handle, limit=1 << 30):
         pass
     summary = pump.finish({"close_reason": reason})
+    summary["writer_cpu_s"] = time.process_time() - cpu0
     stream.close()
     with contextlib.suppress(OSError):
         ctl.sendall(json.dumps(summary).encode() + b"\n")

@@ -1,0 +1,76 @@
+"""The shared-memory ring: order, wrap-around, bounds, drops, torn (not yet visible) records."""
+
+from __future__ import annotations
+
+import os
+import random
+
+import pytest
+
+from hil.mcapio.ring import HEADER_BYTES, Ring, create_memfd
+
+
+def rings(capacity: int, max_records: int) -> tuple[Ring, Ring]:
+    fd = create_memfd(capacity)
+    try:
+        return Ring(fd, capacity, max_records), Ring(fd, capacity, max_records)
+    finally:
+        os.close(fd)
+
+
+def test_items_arrive_in_order_across_many_wrap_arounds() -> None:
+    producer, consumer = rings(4096, 1000)
+    rnd = random.Random(6)
+    sent, got = [], []
+    for i in range(3000):
+        item = ("/t", i, {"seq": i, "pad": "x" * rnd.randrange(0, 700)})
+        if producer.put(item):
+            sent.append(item)
+        if rnd.random() < 0.3:
+            consumer.drain(got.append, limit=rnd.randrange(1, 20))
+    while consumer.drain(got.append):
+        pass
+    assert got == sent
+    assert len(sent) + producer.dropped == 3000 and producer.dropped > 0
+    assert consumer.dropped == producer.dropped  # the count is in shared memory
+    assert producer.depth() == 0
+
+
+def test_bounded_by_bytes_and_by_records() -> None:
+    producer, consumer = rings(1 << 16, 5)
+    assert all(producer.put(("/t", i, {})) for i in range(5))
+    assert not producer.put(("/t", 5, {})) and producer.dropped == 1
+    assert consumer.drain(lambda _: None) == 5
+    assert not producer.put(("/t", 0, {"big": b"\0" * (1 << 16)}))  # larger than the ring
+    assert producer.dropped == 2
+
+
+def test_a_record_whose_bytes_are_not_visible_yet_is_read_later() -> None:
+    producer, consumer = rings(4096, 100)
+    assert producer.put(("/t", 1, {"a": 1}))
+    saved = bytes(producer._data[8:12])
+    producer._data[8:12] = b"\xff\xff\xff\xff"  # as if the payload had not reached this core yet
+    got: list = []
+    assert consumer.drain(got.append) == 0 and got == []
+    producer._data[8:12] = saved
+    assert consumer.drain(got.append) == 1 and got == [("/t", 1, {"a": 1})]
+
+
+def test_unpicklable_records_are_refused_not_raised() -> None:
+    producer, _ = rings(4096, 100)
+    assert producer.put(("/t", 1, {"f": lambda: 0})) is False
+    assert producer.dropped == 1
+
+
+def test_ring_memory_is_header_plus_capacity() -> None:
+    fd = create_memfd(8192)
+    try:
+        assert os.fstat(fd).st_size == HEADER_BYTES + 8192
+    finally:
+        os.close(fd)
+    empty = os.memfd_create("x")
+    try:
+        with pytest.raises(ValueError):
+            Ring(empty, 8192, 1)  # an empty file cannot be mapped
+    finally:
+        os.close(empty)
