@@ -18,7 +18,7 @@ from drivers.encoder import EncoderParams
 from hil.cli import main
 from hil.config import CONFIG_DIR
 from plant_emulator.models import chain_from_params, linear_model, make_plant
-from plant_emulator.params import DriveParams, RigConfig, ThreeInertiaParams
+from plant_emulator.params import DcMotorParams, DriveParams, RigConfig, ThreeInertiaParams
 
 JM, JG, JL, KG, KS = 0.0007, 0.0034, 0.0029, 3000.0, 198.49  # Table 1
 
@@ -153,3 +153,31 @@ def test_model_info_bad_file_is_a_config_error(tmp_path, capsys) -> None:
     p.write_text("rig: {model: {type: three_inertia, jm: -1}}\n")
     code, _, err = _hil(capsys, "model", "info", str(p))
     assert code == 2 and "rig.model.jm" in err
+
+
+def test_pulse_response_is_the_zoh_discretisation_of_eq13() -> None:
+    """One 1 ms torque pulse: the plant's samples are the impulse response of eq. (13)
+    discretised with a zero-order hold (scipy.signal.cont2discrete), i.e. the plant's
+    discrete frequency response is the ZOH one at every frequency."""
+    num, den = eq13()
+    ad, bd, cd, dd, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(num, den), 1e-3, "zoh")
+    _, (ref,) = scipy.signal.dimpulse((ad, bd, cd, dd, 1e-3), n=301)
+    plant = make_plant(RigConfig(model=ThreeInertiaParams(backlash_deg=0.0)), EncoderParams())
+    got = [0.0]
+    for k in range(300):
+        plant.advance(1e-3, 1.0 if k == 0 else 0.0)
+        got.append(plant.motor_speed_rad_s)
+    # both exact ZOH maps (expm of different realisations): rounding only, ~1e-12 of the
+    # peak; 1e-9 leaves margin
+    err = np.abs(np.array(got) - ref[:, 0]).max()
+    assert err < 1e-9 * np.abs(ref).max(), err
+
+
+def test_model_info_includes_the_drive_lag_pole() -> None:
+    from hil.commands.model import model_info
+
+    rig_lag = chain_from_params(DcMotorParams(), DriveParams(limit=1.0, lag_s=0.002))
+    info = model_info(rig_lag)
+    assert sorted(info["poles"]) == pytest.approx(sorted([-1 / 0.002, -1 / 0.06025]), rel=1e-9)
+    assert info["dc_gain"] == pytest.approx(194.0, rel=1e-12)
+    assert info["drive_lag_s"] == 0.002
