@@ -509,7 +509,6 @@ class ControlLoop:
             t0 += period_ns  # the first deadline: one period from now
         self._next_hb_ns = t0
         n = 0
-        skipped_now = 0
         missed_row = 0
         last_enc_n: int | None = None
         raw = count = 0
@@ -524,6 +523,17 @@ class ControlLoop:
             if self.should_stop():
                 res.state, res.reason = "stopped", "signal"
                 return
+            skipped_now = 0
+            if not lockstep:  # past the next deadline already: skip to the latest passed one
+                behind = (clock.now_ns() - t0) // period_ns
+                if behind > n:
+                    skipped_now = min(behind, n_end) - n
+                    self.jitter.overruns += 1
+                    self.jitter.skipped += skipped_now
+                    self.event("warning", f"overrun: {skipped_now} deadline(s) skipped at seq {n}")
+                    n += skipped_now
+                    if n >= n_end:
+                        break
             deadline = t0 + n * period_ns
             self._log_time = deadline if lockstep else None
             wake = clock.sleep_until(deadline)
@@ -655,20 +665,7 @@ class ControlLoop:
                     progress(n + 1, n_end)
             if self.state == "fault":
                 return
-            # ---- the next deadline: skip the ones already passed (no catch-up burst)
-            n_next = n + 1
-            skipped_now = 0
-            if not lockstep:
-                behind = (clock.now_ns() - t0) // period_ns
-                if behind > n_next:
-                    skipped_now = min(behind, n_end) - n_next
-                    self.jitter.overruns += 1
-                    self.jitter.skipped += skipped_now
-                    self.event(
-                        "warning", f"overrun: {skipped_now} deadline(s) skipped after seq {n}"
-                    )
-                    n_next += skipped_now
-            n = n_next
+            n += 1
         res.state, res.reason = "finished", ""
 
 
