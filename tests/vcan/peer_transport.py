@@ -51,7 +51,10 @@ def send(n: int, channel: str) -> dict:
     return {"sent": n, "send_retries": enobufs, "elapsed_s": time.monotonic() - t0}
 
 
-def receive(n: int, channel: str, idle_timeout_s: float = 20.0) -> dict:
+def receive(
+    n: int, channel: str, first_timeout_s: float = 300.0, idle_timeout_s: float = 10.0
+) -> dict:
+    """Wait long for the first frame (the sender's start-up is slow in the VM), then briefly."""
     bus = can.Bus(
         interface="socketcan",
         channel=channel,
@@ -68,7 +71,7 @@ def receive(n: int, channel: str, idle_timeout_s: float = 20.0) -> dict:
     anc = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
     try:
         while len(seqs) < n:
-            ready, _, _ = select.select([sock], [], [], idle_timeout_s)
+            ready, _, _ = select.select([sock], [], [], idle_timeout_s if seqs else first_timeout_s)
             if not ready:
                 break
             frame, ancdata, _flags, _addr = sock.recvmsg(CAN_MTU, anc)
