@@ -39,6 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+#: a step length that is not whole grid steps gets its own block after this many uses
+CUSTOM_AFTER_USES = 3
+CUSTOM_MAX = 16
+
 #: (new region index) = transition(old region, guard index, z); may modify z in place
 Transition = Callable[[int, int, np.ndarray], int]
 
@@ -107,6 +111,14 @@ class PiecewiseAffineFlow:
         self.max_events = max_events_per_step
         self.n = self.regions[0].m.shape[0]
         self.events = 0  # switches located so far (diagnostic)
+        # recurring step lengths that are not whole grid steps (e.g. 0.2 + 0.8 ms per cycle
+        # with a computation delay): after a few uses, one block for the whole step
+        self._seen: dict[int, int] = {}
+        self._carry = 0.0  # integrated minus requested time, from cached step lengths
+        # step lengths are matched to 1e-9 of the grid step (6e-14 s): the rounding noise of
+        # plant-time differences, far below anything the physics can tell apart
+        self._key_scale = 1e9 / self.s
+        self._custom: dict[int, list[np.ndarray]] = {}
         s = self.s
         n = self.n
         self._phi: list[list[np.ndarray]] = []  # [r][k] = expm(M s k), k = 0..K
@@ -153,6 +165,23 @@ class PiecewiseAffineFlow:
                     if r2 is not None:
                         self._switch[(r, i)] = self._switch_poly(r, r2)
 
+    def _custom_block(self, t_s: float) -> list[np.ndarray]:
+        """Per region: [Phi(t); G at every grid point k s < t; G at t] for one step length t,
+        as the general path integrates it (whole grid steps, then the Taylor remainder)."""
+        m = int(t_s / self.s + 1e-9)
+        rho = t_s - m * self.s
+        out = []
+        for r, reg in enumerate(self.regions):
+            order = self._order[r]
+            ng = self._ng[r]
+            terms = self._taylor[r][ng * (order + 1) :].reshape(order + 1, self.n, self.n)
+            p_rho = sum(t * rho**j for j, t in enumerate(terms))
+            phi_t = p_rho @ self._phi[r][m]
+            g = reg.guards
+            rows = [phi_t] + [g @ self._phi[r][k] for k in range(1, m + 1)] + [g @ phi_t]
+            out.append(np.ascontiguousarray(np.vstack(rows)))
+        return out
+
     def _switch_poly(self, r: int, r2: int) -> tuple[int, list[np.ndarray]]:
         """(order, [k] -> stacked Q_j Phi_r(k s)) with sum_j tau^j Q_j = expm(M2 (s-tau)) expm(M tau)
         and rows of each Q_j: the state, then region r2's guards."""
@@ -184,14 +213,56 @@ class PiecewiseAffineFlow:
         ]
         return order, per_k
 
+    def restart(self) -> None:
+        """Forget the switch count and the carried time (a new run; caches stay)."""
+        self.events = 0
+        self._carry = 0.0
+
     # ------------------------------------------------------------------ flow
     def flow(self, z: np.ndarray, region: int, t_s: float) -> tuple[np.ndarray, int]:
         """Advance ``z`` (in ``region``) by ``t_s``; returns the new state and region."""
         s = self.s
         k_max = self.k_max
         n = self.n
-        remaining = float(t_s)
+        remaining = float(t_s) + self._carry
+        self._carry = 0.0
         events = 0
+        key = round(remaining * self._key_scale)
+        blk = self._custom.get(key)
+        if blk is not None:
+            # integrate the block's length; carry the difference (< 3.2e-14 s) to the next
+            # step, so the integrated time never drifts from the caller's time
+            t_key = key / self._key_scale
+            self._carry = remaining - t_key
+            e = blk[region] @ z
+            ng = self._ng[region]
+            if not ng:
+                return e[:n], region
+            gvals = e[n:].tolist()
+            if min(gvals) >= 0.0:
+                return e[:n], region
+            # a switch: if it is inside a whole grid interval and known, take the fast path
+            for first, v in enumerate(gvals):  # noqa: B007 - the index is the result
+                if v < 0.0:
+                    break
+            first //= ng
+            if first < len(gvals) // ng - 1 and self._switch:
+                done = self._fast_switch(z, region, first, gvals[first * ng : (first + 1) * ng])
+                if done is not None:
+                    z, region = done
+                    events = 1
+                    remaining = t_key - (first + 1) * s
+                else:
+                    self._carry = 0.0  # the general path below integrates the exact length
+            else:
+                self._carry = 0.0
+        elif remaining < k_max * s and abs(remaining - round(remaining / s) * s) > 1e-9 * s:
+            if len(self._seen) > 1024:  # realtime: every length differs; forget them
+                self._seen.clear()
+            seen = self._seen.get(key, 0) + 1
+            self._seen[key] = seen
+            if seen >= CUSTOM_AFTER_USES and len(self._custom) < CUSTOM_MAX:
+                self._custom[key] = self._custom_block(key / self._key_scale)
         tiny = 1e-9 * s
         while remaining > tiny:
             k = int(remaining / s + 1e-9)

@@ -403,6 +403,7 @@ class Plant:
         self._u_cmd = 0.0
         self._saturated = False
         self._rng = random.Random(self.seed)
+        self._flow.restart()
 
     def set_load_torque(self, t_nm: float) -> None:
         """Disturbance torque T_l on the last inertia (opposes positive speed), held from now."""
@@ -486,7 +487,7 @@ class Plant:
 
     @property
     def events(self) -> int:
-        """Region switches located so far (backlash edges, stick/slip)."""
+        """Region switches located since the last reset (backlash edges, stick/slip)."""
         return self._flow.events
 
     def encoder_count(self) -> int:

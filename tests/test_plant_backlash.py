@@ -237,3 +237,22 @@ def test_any_step_length_gives_the_same_trajectory() -> None:
         assert plant.events > 5
     # 185 ms of rattling: chaotic growth amplifies ~1e-14 rounding by ~1e4-1e5
     assert max(final) - min(final) < 1e-7, final
+
+
+def test_recurring_split_steps_match_whole_periods() -> None:
+    """The emulator in immediate mode advances 0.2 ms then 0.8 ms per cycle (computation
+    delay); after a few cycles those lengths get their own precomputed blocks. With the
+    same input in both parts, the states at each 1 ms must equal 1 ms steps."""
+    us = SCENARIOS["sine_10hz"][:100]
+    split = make_plant(RigConfig(), EncoderParams())
+    whole = make_plant(RigConfig(), EncoderParams())
+    worst = 0.0
+    for u in us:
+        split.advance(0.2e-3, u)
+        split.advance(0.8e-3, u)
+        whole.advance(1e-3, u)
+        worst = max(worst, abs(split.motor_speed_rad_s - whole.motor_speed_rad_s))
+    assert len(split._flow._custom) == 2  # both lengths were cached
+    assert split.events == whole.events > 30
+    # different products of exact flows: rounding, grown by the chaos over 100 ms
+    assert worst < 1e-8, worst

@@ -97,7 +97,9 @@ def test_step_with_backlash_in_contact_matches_linear_after_closing() -> None:
         st = plant.state()
         assert st["gear_angle_rad"] == 0.0 and st["load_angle_rad"] == 0.0
         assert st["backlash_contact"] == 0
-        assert st["motor_speed_rad_s"] == pytest.approx(u * st["time_s"] / JM, rel=1e-12)
+        # a recurring step length is integrated from a cached block to 1/16e9 of a grid
+        # step (3.2e-14 s, carried over): u/Jm * 3.2e-14 = 4.6e-11 rad/s at most
+        assert st["motor_speed_rad_s"] == pytest.approx(u * st["time_s"] / JM, abs=1e-10)
     plant.advance(2 * dt, u)
     assert plant.state()["backlash_contact"] == 1
     assert plant.events == 1
