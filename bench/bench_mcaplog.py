@@ -164,41 +164,71 @@ def _realtime(on: bool) -> bool:
     return True
 
 
+class _NoSink:
+    """The noise floor: the same loop with no logging at all."""
+
+    def put(self, *args: object) -> bool:
+        return True
+
+    def close(self) -> None:
+        pass
+
+
 def bench_loop(
-    tmp: Path, rng: np.random.Generator, switch_s: float, n: int, speedup: int
+    tmp: Path, rng: np.random.Generator, switch_s: float, n: int, speedup: int, rounds: int = 3
 ) -> list[Comparison]:
-    """Wake lateness of a 1 kHz loop, per writer; baseline: writing inline in the loop."""
+    """Wake lateness of a 1 kHz loop, per writer; baseline: writing inline in the loop.
+
+    Rounds alternate the writers (inline, thread, process, none) so the shared machine's
+    noise falls on all of them; 'none' (no logging) shows that floor.
+    """
     old = sys.getswitchinterval()
     sys.setswitchinterval(switch_s)
     fifo = _realtime(True)
+    kinds = ("inline", "thread", "process", "none")
+    late: dict[str, list] = {k: [] for k in kinds}
+    cost: dict[str, list] = {k: [] for k in kinds}
+    dropped = dict.fromkeys(kinds, 0)
     try:
-        res: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        for kind in ("inline", "thread", "process"):
-            sink = open_sink(tmp, _cfg(), run_name=f"loop_{kind}", writer=kind)
-            res[kind] = _loop(sink, n, rng, speedup)
-            r = sink.close()
-            res[kind + "_dropped"] = r.dropped  # type: ignore[assignment]
+        for _ in range(rounds):
+            for kind in kinds:
+                if kind == "none":
+                    sink = _NoSink()
+                else:
+                    sink = open_sink(tmp, _cfg(), run_name=f"loop_{kind}", writer=kind)
+                lt, ct = _loop(sink, n // rounds, rng, speedup)
+                r = sink.close()
+                dropped[kind] += r.dropped if r else 0
+                late[kind].append(lt)
+                cost[kind].append(ct)
     finally:
         sys.setswitchinterval(old)
         _realtime(False)
+    lat = {k: np.concatenate(v) for k, v in late.items()}
+    cst = {k: np.concatenate(v) / 1e3 for k, v in cost.items()}
     tag = f"{3 * speedup} rec/cycle, switch {switch_s * 1e3:g} ms{', FIFO' if fifo else ''}"
+
+    def over(k: str) -> str:
+        us = lat[k] / 1e3
+        return f"{k} {(us > 500).sum()}/{(us > 1000).sum()}"
+
     out = []
     for kind in ("thread", "process"):
         c = Comparison(
-            Stats.from_ns(f"lateness, {kind} writer, {tag}", res[kind][0]),
-            Stats.from_ns(f"lateness, inline writes, {tag}", res["inline"][0]),
+            Stats.from_ns(f"lateness, {kind} writer, {tag}", lat[kind]),
+            Stats.from_ns(f"lateness, inline writes, {tag}", lat["inline"]),
         )
-        pc, pi = res[kind][1] / 1e3, res["inline"][1] / 1e3
         c.extra[f"put cost per cycle ({3 * speedup} records) median/p99 us"] = (
-            f"{kind}: {np.median(pc):.1f}/{np.percentile(pc, 99):.1f}; "
-            f"inline: {np.median(pi):.1f}/{np.percentile(pi, 99):.1f}"
+            f"{kind}: {np.median(cst[kind]):.1f}/{np.percentile(cst[kind], 99):.1f}; "
+            f"inline: {np.median(cst['inline']):.1f}/{np.percentile(cst['inline'], 99):.1f}"
         )
-        late = res[kind][0] / 1e3
-        c.extra["cycles woken > 500 us / > 1 ms late"] = (
-            f"{kind}: {(late > 500).sum()}/{(late > 1000).sum()}; inline: "
-            f"{(res['inline'][0] > 500e3).sum()}/{(res['inline'][0] > 1e6).sum()} of {n}"
+        c.extra[f"cycles woken > 0.5 ms / > 1 ms late (of {lat[kind].size})"] = (
+            f"{over(kind)}; {over('inline')}; no logging: {over('none')}"
         )
-        c.extra["dropped"] = res[kind + "_dropped"]
+        c.extra["lateness without logging, median/p99 us"] = (
+            f"{np.median(lat['none']) / 1e3:.1f}/{np.percentile(lat['none'], 99) / 1e3:.1f}"
+        )
+        c.extra["dropped"] = dropped[kind]
         out.append(c)
     return out
 
@@ -300,7 +330,7 @@ def main() -> None:
         comps += bench_put(tmp, rng)
         for speedup in (1, 10):
             for switch_s in (0.005, 0.0001):
-                comps += bench_loop(tmp, rng, switch_s, 1500, speedup)
+                comps += bench_loop(tmp, rng, switch_s, 1200, speedup)
         comps.append(bench_throughput(tmp, rng, 100_000))
         comps.append(bench_size(tmp, rng, 10.0))
     report("mcaplog", comps)

@@ -54,6 +54,13 @@ class Ring:
         self._wcount = 0
         self._dropped = 0
 
+    def prefault(self) -> None:
+        """Touch every page now, so the loop never takes a page fault (a first touch of shared
+        memory costs up to milliseconds in a VM) when the ring first reaches it."""
+        data = self._data
+        for i in range(0, self.capacity, mmap.PAGESIZE):
+            data[i] = 0
+
     # --- producer ----------------------------------------------------------------------
     def put(self, item: object) -> bool:
         """Queue ``item`` (pickled); False (and a counted drop) when full or unpicklable."""

@@ -155,6 +155,7 @@ class ProcessSink(Sink):
             os.close(file_fd)
             child.close()
         self._ring = Ring(ring_fd, capacity, cfg.queue_size)
+        self._ring.prefault()
         os.close(ring_fd)
         self._sock = parent
         self._buffer = b""
