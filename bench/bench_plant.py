@@ -178,6 +178,35 @@ def _energy_drift() -> str:
     return f"max |dE|/E0 over 10 s = {worst:.1e} with {plant.events} gap crossings"
 
 
+def _run_1s(plant, amp: float, split_s: float | None = None) -> None:
+    """One simulated second; ``split_s``: each period as two advances (split_s, T - split_s),
+    as the emulator does in immediate mode with a computation delay."""
+    plant.reset()
+    for k in range(1000):
+        u = command(k, amp)
+        if split_s is None:
+            plant.advance(DT, u)
+        else:
+            plant.advance(split_s, u)
+            plant.advance(DT - split_s, u)
+
+
+def _split_case(rig: RigConfig, amp: float):
+    """The emulator's immediate mode: 0.2 ms + 0.8 ms per cycle (cached step lengths)."""
+    plant = make_plant(rig, EncoderParams())
+    _run_1s(plant, amp, 0.2e-3)  # warm the caches
+    walls, cpus = [], []
+    for _ in range(5):
+        t0, c0 = time.perf_counter(), time.process_time()
+        _run_1s(plant, amp, 0.2e-3)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return (
+        f"best {1.0 / min(walls):.0f}x, median {1.0 / float(np.median(walls)):.0f}x, "
+        f"{1.0 / min(cpus):.0f}x per CPU second ({plant.events} crossings)"
+    )
+
+
 def main() -> None:
     comparisons = []
     cases = _cases()
@@ -194,16 +223,18 @@ def main() -> None:
             rounds=5,
             warmup=30,
         )
-        t0, c0 = time.perf_counter(), time.process_time()
-        plant.reset()
-        for k in range(1000):
-            plant.advance(DT, command(k, amp))
-        wall = time.perf_counter() - t0
-        cpu = time.process_time() - c0
+        walls, cpus = [], []
+        for _ in range(5):  # whole simulated seconds: min and median of 5
+            t0, c0 = time.perf_counter(), time.process_time()
+            _run_1s(plant, amp)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
         c.extra["crossings per simulated s"] = f"{plant.events}"
-        c.extra["sim s per wall s (median advance)"] = (
-            f"plant {DT / (c.case.median_us * 1e-6):.0f}x, DOP853 {DT / (c.baseline.median_us * 1e-6):.2f}x, "
-            f"plant whole 1 s run {1.0 / wall:.0f}x ({1.0 / cpu:.0f}x per CPU second)"
+        c.extra["sim s per wall s"] = (
+            f"per advance (median): plant {DT / (c.case.median_us * 1e-6):.0f}x, DOP853 "
+            f"{DT / (c.baseline.median_us * 1e-6):.2f}x; whole 1 s runs: plant best "
+            f"{1.0 / min(walls):.0f}x, median {1.0 / float(np.median(walls)):.0f}x, "
+            f"{1.0 / min(cpus):.0f}x per CPU second"
         )
         if name.startswith("three_inertia backlash") or name.startswith("modular"):
             c.extra.update(_accuracy(rig, amp))
@@ -239,6 +270,7 @@ def main() -> None:
         f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     c.extra["CPU share of the wall time"] = f"{cpu / wall:.0%} (the rest: other processes)"
+    c.extra["1 s runs as 0.2 + 0.8 ms advances (emulator, immediate mode)"] = _split_case(rig, amp)
     c.extra["grazing convergence (speed error vs DOP853, max_step 5 us)"] = _grazing_table()
     c.extra["energy, zero input and damping"] = _energy_drift()
     comparisons.append(c)

@@ -35,6 +35,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from itertools import accumulate, repeat
+from operator import mul
 
 import numpy as np
 from scipy.linalg import expm
@@ -164,6 +166,38 @@ class PiecewiseAffineFlow:
                 for i, r2 in enumerate(row):
                     if r2 is not None:
                         self._switch[(r, i)] = self._switch_poly(r, r2)
+        # per region and grid interval: one product gives the guard polynomials and, for
+        # every known switch, its polynomial to the next grid point
+        self._merged: list[list[np.ndarray]] = []
+        self._qslice: list[list[tuple[int, int, int] | None]] = []
+        for r in range(len(self.regions)):
+            rows0 = self._ng[r] * (self._order[r] + 1)
+            slices: list[tuple[int, int, int] | None] = []
+            offset = rows0
+            for i in range(self._ng[r]):
+                sw = self._switch.get((r, i))
+                if sw is None:
+                    slices.append(None)
+                    continue
+                size = sw[1][0].shape[0]
+                slices.append((offset, offset + size, sw[0]))
+                offset += size
+            self._qslice.append(slices)
+            self._merged.append(
+                [
+                    np.ascontiguousarray(
+                        np.vstack(
+                            [self._gpoly[r][k]]
+                            + [
+                                self._switch[(r, i)][1][k]
+                                for i in range(self._ng[r])
+                                if (r, i) in self._switch
+                            ]
+                        )
+                    )
+                    for k in range(self.k_max)
+                ]
+            )
 
     def _custom_block(self, t_s: float) -> list[np.ndarray]:
         """Per region: [Phi(t); G at every grid point k s < t; G at t] for one step length t,
@@ -321,10 +355,7 @@ class PiecewiseAffineFlow:
                         t_root = _first_negative(c, tau)
                     if t_root is not None and (guard < 0 or t_root < tau):
                         tau, guard = t_root, i
-            powers = [1.0]
-            for _ in range(order):
-                powers.append(powers[-1] * tau)
-            z = np.array(powers) @ w
+            z = np.array(list(accumulate(repeat(tau, order), mul, initial=1.0))) @ w
             if guard < 0:  # no switch inside
                 remaining = 0.0 if h >= remaining - tiny else remaining - h
                 continue
@@ -345,7 +376,8 @@ class PiecewiseAffineFlow:
         at the interval's end in the new region, or None (not a known switch, or a second
         switch before the interval ends: the general path takes over)."""
         order = self._order[region]
-        gl = (self._gpoly[region][k] @ z).tolist()
+        e = self._merged[region][k] @ z
+        gl = e[: self._ng[region] * (order + 1)].tolist()
         tau = 0.0
         guard = -1
         for i, g_end in enumerate(ends):
@@ -357,20 +389,16 @@ class PiecewiseAffineFlow:
                 tau, guard = t_root, i
         if guard < 0:
             return None
-        sw = self._switch.get((region, guard))
-        if sw is None:
+        sl = self._qslice[region][guard]
+        if sl is None:
             return None
-        r2 = self._next[region][guard]
-        qorder, per_k = sw
+        start, stop, qorder = sl
         n = self.n
-        q = (per_k[k] @ z).reshape(qorder + 1, -1)
-        powers = [1.0]
-        for _ in range(qorder):
-            powers.append(powers[-1] * tau)
-        v = np.array(powers) @ q
+        q = e[start:stop].reshape(qorder + 1, -1)
+        v = np.array(list(accumulate(repeat(tau, qorder), mul, initial=1.0))) @ q
         if v.shape[0] > n and min(v[n:].tolist()) < 0.0:
             return None  # the new region is left again before the grid point
-        return v[:n], r2
+        return v[:n], self._next[region][guard]
 
 
 def _value_slope(c: list[float], t: float) -> tuple[float, float]:
@@ -404,8 +432,9 @@ def _first_negative(c: list[float], h: float, g_end: float | None = None) -> flo
 
     At 0 the guard may sit exactly on the edge (just switched): then the sign of its first
     significant coefficient decides whether it is entering (no event) or leaving (event at 0).
-    ``g_end``: the value at h if already known. Only the end point and the start are sampled: an excursion inside (0, h) that returns
-    before h is not seen (see the module docstring).
+    ``g_end``: the value at h if already known. Only the end point and the start are
+    sampled: an excursion inside (0, h) that returns before h is not seen (see the module
+    docstring).
     """
     if g_end is None:
         g_end = _horner(c, h)
@@ -424,10 +453,9 @@ def _first_negative(c: list[float], h: float, g_end: float | None = None) -> flo
     disc = c1 * c1 - 4.0 * c2 * g0
     if c2 != 0.0 and disc >= 0.0:
         q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
-        for r in (q / c2, g0 / q if q != 0.0 else -1.0):
-            if 0.0 < r < h:
-                t = r
-                break
+        roots = [r for r in (q / c2, g0 / q if q != 0.0 else -1.0) if 0.0 < r < h]
+        if roots:
+            t = min(roots)
     if not 0.0 < t < h:
         t = 0.5 * h
     for _ in range(60):
