@@ -256,3 +256,55 @@ def test_recurring_split_steps_match_whole_periods() -> None:
     assert split.events == whole.events > 30
     # different products of exact flows: rounding, grown by the chaos over 100 ms
     assert worst < 1e-8, worst
+
+
+def test_damped_model_with_load_torque_matches_dop853() -> None:
+    """Viscous damping at every inertia and in both springs (mesh damping acts in contact
+    only: the torque jumps at the edges), and a load torque: the same agreement."""
+    bm, bg, bl, cg, cs, t_load = 2e-3, 1e-3, 3e-3, 0.02, 0.01, 0.3
+
+    def rhs(t, x, u, side):
+        tm, wm, tg, wg, tl, wl = x
+        mesh = KG * (tm - tg - side * DELTA) + cg * (wm - wg) if side else 0.0
+        shaft = KS * (tg - tl) + cs * (wg - wl)
+        return [
+            wm,
+            (u - mesh - bm * wm) / JM,
+            wg,
+            (mesh - shaft - bg * wg) / JG,
+            wl,
+            (shaft - t_load - bl * wl) / JL,
+        ]
+
+    us = SCENARIOS["sine_10hz"]
+    x, side, ref, crossings = np.zeros(6), 0, [], 0
+    for k, u in enumerate(us):
+        t0, t1 = k * DT, (k + 1) * DT
+        while t0 < t1:
+            evs, nxt = _edge_events(side)
+            sol = solve_ivp(
+                rhs,
+                (t0, t1),
+                x,
+                method="DOP853",
+                args=(u, side),
+                rtol=1e-13,
+                atol=1e-15,
+                events=evs,
+            )
+            if sol.status == 1:
+                i = next(i for i, te in enumerate(sol.t_events) if len(te))
+                x, t0, side = sol.y_events[i][0].copy(), sol.t_events[i][0], nxt[i]
+                crossings += 1
+            else:
+                x, t0 = sol.y[:, -1].copy(), t1
+        ref.append(x.copy())
+    rig = RigConfig(
+        model=ThreeInertiaParams(bm=bm, bg=bg, bl=bl, cg=cg, cs=cs, load_torque_nm=t_load)
+    )
+    got, plant = run_plant(us, rig=rig)
+    assert plant.events == crossings > 30
+    err = np.abs(got - np.array(ref))
+    # as for the undamped scenarios: DOP853's own error, 20x margin
+    assert err[:, 0::2].max() < 2e-9, err[:, 0::2].max()
+    assert err[:, 1::2].max() < 2e-6, err[:, 1::2].max()
