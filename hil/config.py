@@ -91,6 +91,15 @@ class RealtimeConfig:
         default=0.0001,
         metadata={"doc": "sys.setswitchinterval for the daemon", "unit": "s", "gt": 0},
     )
+    spin_us: float = field(
+        default=60.0,
+        metadata={
+            "doc": "busy-wait before each deadline after sleeping (covers wake-up latency and timer slack; holds the GIL)",
+            "unit": "us",
+            "ge": 0,
+            "le": 1000,
+        },
+    )
 
 
 @dataclass(frozen=True)

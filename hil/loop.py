@@ -201,6 +201,8 @@ class LoopResult:
     reference: array = field(default_factory=lambda: array("d"))
     speed: array = field(default_factory=lambda: array("d"))
     saturated: array = field(default_factory=lambda: array("b"))
+    cycle_us: array = field(default_factory=lambda: array("d"))  # wake-to-COMMAND per cycle
+    lateness_us: array = field(default_factory=lambda: array("d"))  # wake - deadline
 
     @property
     def saturation_share(self) -> float:
@@ -445,6 +447,8 @@ class ControlLoop:
             self._safe_stop()
             res.wall_s = time.perf_counter() - wall0
             res.jitter = self.jitter.summary()
+            res.cycle_us = self.jitter.cycle_us
+            res.lateness_us = self.jitter.lateness_us
             res.overruns = self.jitter.overruns
             res.skipped_cycles = self.jitter.skipped
             res.malformed = dict(self.decoder.malformed)

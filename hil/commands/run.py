@@ -87,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
             can_filters=proto.filters(DAEMON_RX),
             receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
         )
-        clock = SimulatedClock() if args.lockstep else MonotonicClock()
+        spin_ns = round(cfg.timing.realtime.spin_us * 1e3)
+        clock = SimulatedClock() if args.lockstep else MonotonicClock(spin_ns)
         loop = ControlLoop(
             cfg,
             bus,
