@@ -479,3 +479,12 @@ def test_odd_values_never_kill_the_writer(tmp_path: Path) -> None:
         {"seq": 2, "big": 1 << 80},
     ]
     assert sink.dropped == 1
+
+
+def test_frames_false_keeps_can_frames_out_of_the_log(tmp_path: Path) -> None:
+    cfg = LoggingConfig(frames=False, flush_interval_s=0.1)
+    with mcaplog.open_sink(tmp_path, cfg) as sink:
+        assert sink.put("/can/rx", sample_records()["/can/rx"][0])
+        assert sink.put("/hil/cycle", cycle(0))
+        assert sink.pid > 0 and sink.dropped == 0
+    assert set(mcaplog.LogReader(sink.path).by_topic()) == {"/hil/cycle"}

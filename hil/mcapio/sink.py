@@ -414,6 +414,34 @@ class InlineSink(Sink):
 
 
 SINKS = {"process": ProcessSink, "thread": ThreadSink, "inline": InlineSink}
+FRAME_TOPICS = frozenset({"/can/rx", "/can/tx"})
+
+
+class NoFramesSink(Sink):
+    """``logging.frames: false``: /can/rx and /can/tx records are accepted and not logged."""
+
+    def __init__(self, inner: Sink) -> None:
+        self._inner = inner
+        self.path = inner.path
+        self._put = inner.put
+
+    def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        if topic in FRAME_TOPICS:
+            return True
+        return self._put(topic, record, log_time_ns)
+
+    @property
+    def dropped(self) -> int:
+        return self._inner.dropped
+
+    def close(self) -> SinkResult:
+        return self._inner.close()
+
+    def writer_alive(self) -> bool:
+        return self._inner.writer_alive()
+
+    def __getattr__(self, name: str) -> Any:  # pid, queued, ...
+        return getattr(self._inner, name)
 
 
 def _str_values(d: dict[str, Any]) -> dict[str, str]:
@@ -513,4 +541,5 @@ def open_sink(
 
         raise ConfigError("logging.writer", kind, f"must be one of {sorted(SINKS)}") from None
     path, fd = create_log_file(target, run_name)
-    return cls(path, fd, logging_cfg, metadata)
+    sink = cls(path, fd, logging_cfg, metadata)
+    return sink if logging_cfg.frames else NoFramesSink(sink)
