@@ -268,7 +268,7 @@ def _gone(pid: int) -> bool:
 
 
 def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
-    flush_s = 0.2
+    flush_s = 0.1  # the rest of the 0.5 s budget absorbs a loaded machine's scheduling delays
     proc, path, writer_pid = _start_producer(tmp_path, flush_s)
     t_kill = time.time_ns()
     os.killpg(proc.pid, signal.SIGKILL)  # the daemon's process group: producer and writer
@@ -300,6 +300,8 @@ def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(tmp_pat
     assert "hil.recovered" in {m.name for m in meta}
     # the project's reader opens the killed file itself through the same path
     assert [r["seq"] for r in mcaplog.read_records(path, "/hil/cycle")] == seqs
+    plant_like = mcaplog.LogReader(path).by_seq("/hil/cycle")
+    assert list(plant_like) == seqs and plant_like[seqs[-1]]["speed_rad_s"] == seqs[-1] * 0.1
 
 
 def test_writer_finishes_the_file_when_the_producer_is_killed(tmp_path: Path) -> None:

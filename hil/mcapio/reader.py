@@ -339,6 +339,11 @@ class LogReader:
         for m in self.messages([topic]):
             yield m.record(keep_flag=keep_flag)
 
+    def by_seq(self, topic: str) -> dict[int, dict]:
+        """seq -> record for a seq-keyed topic (/hil/cycle, /plant/state), to merge by seq;
+        a repeated seq keeps the last record."""
+        return {r["seq"]: r for r in self.records(topic) if isinstance(r.get("seq"), int)}
+
     def by_topic(self) -> dict[str, list[dict]]:
         """All decoded records, grouped by topic (small files, tests, reports)."""
         out: dict[str, list[dict]] = {}
