@@ -294,7 +294,7 @@ class ControlLoop:
         self.state = "starting"
         self._last_sync_seq: int | None = None
         self._last_cmd: tuple[int, int] | None = None  # (seq, mode) of the last COMMAND sent
-        self._log_time: int | None = None
+        self._log_time: int | None = 0 if self.lockstep else None
         self._next_hb_ns = 0
         self._rig_boot: int | None = None
 
@@ -515,7 +515,7 @@ class ControlLoop:
         n = 0
         missed_row = 0
         last_enc_n: int | None = None
-        raw = count = 0
+        raw = count = rig_time = 0
         status = 0
         speed = 0.0
         drive_sat = False
@@ -551,9 +551,10 @@ class ControlLoop:
             t_s = n * period_s
             if enc is not None:
                 raw = int(enc["count"])
+                rig_time = int(enc["rig_time_us"])
                 count = self.unwrap.update(raw)
                 dn = 1 if last_enc_n is None else n - last_enc_n
-                speed = self.speed_est.update(count, int(enc["rig_time_us"]), dn * period_s)
+                speed = self.speed_est.update(count, rig_time, dn * period_s)
                 status = _status_word(enc)
                 drive_sat = bool(enc["drive_saturated"])
                 rig_fault = bool(enc["fault"])
@@ -637,7 +638,7 @@ class ControlLoop:
                     "plant_time_s": t_s,
                     "count": raw,
                     "count_unwrapped": count,
-                    "rig_time_us": int(enc["rig_time_us"]) if enc is not None else None,
+                    "rig_time_us": rig_time,
                     "encoder_status": status,
                     "position_rad": count * rad_per_count,
                     "speed_rad_s": speed,

@@ -22,7 +22,7 @@ from scipy import signal as sps
 from hil.cli import main
 from hil.config import config_to_dict, load_config, parse_config
 from hil.control.approx import crone1
-from hil.mcaplog import LogReader, is_complete
+from hil.mcaplog import LogReader, is_complete, schema_for, validate
 from hil.sim import run_sim
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -93,9 +93,11 @@ def test_two_runs_equal_bit_for_bit(tmp_path, capsys):
     # the runs did something: the speed left zero and the command moved
     speeds = [r["speed_rad_s"] for r in a["/hil/cycle"]]
     assert max(speeds) > 40
-    # every topic the log promises is there
-    for topic in ("/can/rx", "/can/tx", "/hil/config", "/hil/events", "/hil/stats"):
+    # every topic the log promises is there, each record valid against its schema
+    for topic in ("/hil/cycle", "/can/rx", "/can/tx", "/hil/config", "/hil/events", "/hil/stats"):
         assert a[topic], topic
+        for rec in (a[topic][0], a[topic][-1]):
+            assert validate(rec, schema_for(topic)) == [], topic
     # a cycle's COMMAND on the bus carries the cycle's command (f32) and seq
     tx = [r for r in a["/can/tx"] if r["arbitration_id"] == 0x131]
     assert len(tx) >= 400
