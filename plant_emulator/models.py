@@ -399,7 +399,6 @@ class Plant:
             (0 if self._bl is not None else 1, 0 if self._friction else None)
         ]
         self._t = 0.0
-        self._steps = 0
         self._u_cmd = 0.0
         self._saturated = False
         self._rng = random.Random(self.seed)
