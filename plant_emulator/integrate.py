@@ -43,7 +43,7 @@ from scipy.linalg import expm
 
 #: a step length that is not whole grid steps gets its own block after this many uses
 CUSTOM_AFTER_USES = 3
-CUSTOM_MAX = 16
+CUSTOM_MAX = 64
 
 #: (new region index) = transition(old region, guard index, z); may modify z in place
 Transition = Callable[[int, int, np.ndarray], int]
@@ -258,47 +258,48 @@ class PiecewiseAffineFlow:
         s = self.s
         k_max = self.k_max
         n = self.n
+        scale = self._key_scale
+        custom = self._custom
         remaining = float(t_s) + self._carry
-        self._carry = 0.0
+        # a cached length is integrated as its key's length; the difference (< 3.2e-14 s)
+        # is carried to the next step, so the integrated time never drifts
+        carry = 0.0
         events = 0
-        key = round(remaining * self._key_scale)
-        blk = self._custom.get(key)
-        if blk is not None:
-            # integrate the block's length; carry the difference (< 3.2e-14 s) to the next
-            # step, so the integrated time never drifts from the caller's time
-            t_key = key / self._key_scale
-            self._carry = remaining - t_key
-            e = blk[region] @ z
-            ng = self._ng[region]
-            if not ng:
-                return e[:n], region
-            gvals = e[n:].tolist()
-            if min(gvals) >= 0.0:
-                return e[:n], region
-            # a switch: if it is inside a whole grid interval and known, take the fast path
-            for first, v in enumerate(gvals):  # noqa: B007 - the index is the result
-                if v < 0.0:
-                    break
-            first //= ng
-            if first < len(gvals) // ng - 1 and self._switch:
-                done = self._fast_switch(z, region, first, gvals[first * ng : (first + 1) * ng])
-                if done is not None:
-                    z, region = done
-                    events = 1
-                    remaining = t_key - (first + 1) * s
-                else:
-                    self._carry = 0.0  # the general path below integrates the exact length
-            else:
-                self._carry = 0.0
-        elif remaining < k_max * s and abs(remaining - round(remaining / s) * s) > 1e-9 * s:
-            if len(self._seen) > 1024:  # realtime: every length differs; forget them
-                self._seen.clear()
-            seen = self._seen.get(key, 0) + 1
-            self._seen[key] = seen
-            if seen >= CUSTOM_AFTER_USES and len(self._custom) < CUSTOM_MAX:
-                self._custom[key] = self._custom_block(key / self._key_scale)
         tiny = 1e-9 * s
         while remaining > tiny:
+            key = round(remaining * scale)
+            blk = custom.get(key)
+            if blk is not None:
+                t_key = key / scale
+                e = blk[region] @ z
+                ng = self._ng[region]
+                gvals = e[n:].tolist() if ng else []
+                if not ng or min(gvals) >= 0.0:
+                    carry += remaining - t_key
+                    z = e[:n]
+                    remaining = 0.0
+                    break
+                # a switch inside a whole grid interval, and known: the fast path
+                for first, v in enumerate(gvals):  # noqa: B007 - the index is the result
+                    if v < 0.0:
+                        break
+                first //= ng
+                if first < len(gvals) // ng - 1 and self._switch:
+                    done = self._fast_switch(z, region, first, gvals[first * ng : (first + 1) * ng])
+                    if done is not None:
+                        z, region = done
+                        events += 1
+                        carry += remaining - t_key
+                        remaining = t_key - (first + 1) * s
+                        continue
+                # otherwise the general path below, with the exact length
+            elif remaining < k_max * s and abs(remaining - round(remaining / s) * s) > tiny:
+                if len(self._seen) > 1024:  # realtime: every length differs; forget them
+                    self._seen.clear()
+                seen = self._seen.get(key, 0) + 1
+                self._seen[key] = seen
+                if seen >= CUSTOM_AFTER_USES and len(custom) < CUSTOM_MAX:
+                    custom[key] = self._custom_block(key / scale)
             k = int(remaining / s + 1e-9)
             if k > k_max:
                 k = k_max
@@ -366,6 +367,7 @@ class PiecewiseAffineFlow:
                 raise RuntimeError(
                     f"more than {self.max_events} region switches in one step (chattering?)"
                 )
+        self._carry = carry
         self.events += events
         return z, region
 

@@ -252,7 +252,9 @@ def test_recurring_split_steps_match_whole_periods() -> None:
         split.advance(0.8e-3, u)
         whole.advance(1e-3, u)
         worst = max(worst, abs(split.motor_speed_rad_s - whole.motor_speed_rad_s))
-    assert len(split._flow._custom) == 2  # both lengths were cached
+    flow = split._flow
+    for t in (0.2e-3, 0.8e-3):  # both lengths were cached (and some remainders after switches)
+        assert round(t * flow._key_scale) in flow._custom
     assert split.events == whole.events > 30
     # different products of exact flows: rounding, grown by the chaos over 100 ms
     assert worst < 1e-8, worst
