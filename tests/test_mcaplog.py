@@ -24,6 +24,7 @@ from hil.cli import main
 from hil.config import DEFAULT_CONFIG, LoggingConfig, load_config
 from hil.mcapio import schemas
 from hil.mcapio.filewriter import McapFile
+from hil.mcapio.sink import ProcessSink, create_log_file
 from hil.schema import ConfigError
 
 FAST = LoggingConfig(queue_size=4096, flush_interval_s=0.1)
@@ -490,3 +491,17 @@ def test_frames_false_keeps_can_frames_out_of_the_log(tmp_path: Path) -> None:
         assert sink.put("/hil/cycle", cycle(0))
         assert sink.pid > 0 and sink.dropped == 0
     assert set(mcaplog.LogReader(sink.path).by_topic()) == {"/hil/cycle"}
+
+
+def test_sigterm_to_the_writer_finishes_the_file_after_a_grace_time(tmp_path: Path) -> None:
+    path, fd = create_log_file(tmp_path, "term")
+    sink = ProcessSink(path, fd, FAST, None, term_grace_s=0.2)
+    for i in range(100):
+        sink.put("/hil/cycle", cycle(i))
+    os.kill(sink.pid, signal.SIGTERM)  # e.g. systemd stopping the whole service
+    sink._proc.wait(timeout=30)
+    assert mcaplog.is_complete(path)
+    result = sink.close()  # the writer left its summary on the socket
+    assert result.complete and result.counts["/hil/cycle"] == 100
+    close = mcaplog.LogReader(path).metadata()["hil.log_close"]
+    assert close["close_reason"] == "sigterm"

@@ -123,6 +123,8 @@ class ProcessSink(Sink):
         file_fd: int,
         cfg: LoggingConfig,
         metadata: dict[str, Any] | None,
+        *,
+        term_grace_s: float = 3.0,
     ) -> None:
         self.path = path
         self._closed = False
@@ -138,6 +140,7 @@ class ProcessSink(Sink):
             "flush_interval_s": cfg.flush_interval_s,
             "metadata": _str_values(metadata or {}),
             "argv": " ".join(sys.argv),
+            "term_grace_s": term_grace_s,
         }
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
@@ -220,8 +223,9 @@ class ProcessSink(Sink):
         dropped = self._ring.dropped
         error = ""
         summary: dict = {}
+        with contextlib.suppress(OSError):  # a writer that finished on its own (SIGTERM)
+            self._sock.sendall(b'{"op": "close"}\n')  # has left its summary on the socket
         try:
-            self._sock.sendall(b'{"op": "close"}\n')
             summary = self._wait_line(timeout_s, "finish")
         except (OSError, TimeoutError, RuntimeError, ValueError) as exc:
             error = f"{type(exc).__name__}: {exc}"

@@ -45,7 +45,8 @@ def main(argv: list[str]) -> int:
     normal_scheduling()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     term_at: list[float] = []
-    signal.signal(signal.SIGTERM, lambda *_: term_at.append(time.monotonic() + TERM_GRACE_S))
+    grace_s = float(args.get("term_grace_s", TERM_GRACE_S))
+    signal.signal(signal.SIGTERM, lambda *_: term_at.append(time.monotonic() + grace_s))
 
     ctl = socket.socket(fileno=ctl_fd)
     ring = Ring(ring_fd, args["capacity"], args["max_records"])
@@ -65,16 +66,15 @@ def main(argv: list[str]) -> int:
     cpu0 = time.process_time()  # start-up (imports, metadata) is not the writer's load
     ctl.sendall(b'{"ready": true}\n')
     while True:
-        n = ring.drain(pump.handle)
-        if n:
-            pump.idle()
-            continue
-        pump.idle()
-        due = mf.seconds_to_flush()
-        timeout = IDLE_S if due is None else min(IDLE_S, due)
         if term_at and time.monotonic() >= term_at[0]:
             reason = "sigterm"
             break
+        n = ring.drain(pump.handle)
+        pump.idle()
+        if n:
+            continue
+        due = mf.seconds_to_flush()
+        timeout = IDLE_S if due is None else min(IDLE_S, due)
         try:
             readable, _, _ = select.select([ctl], [], [], timeout)
         except InterruptedError:
