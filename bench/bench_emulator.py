@@ -269,7 +269,7 @@ def _stop(proc: subprocess.Popen, stats: Path) -> dict:
     return json.loads(stats.read_text())
 
 
-def bench_vcan() -> list[Comparison]:
+def bench_vcan(realtime_rounds: int = 2) -> list[Comparison]:
     where = "in the qemu VM (software emulation)" if vcan_kind() == "vm" else "native vcan"
     out = []
     tmp = Path(tempfile.mkdtemp(prefix="bench-emu-"))
@@ -325,7 +325,7 @@ def bench_vcan() -> list[Comparison]:
         run_realtime,
         "sleep 1 ms (placeholder)",
         idle,
-        rounds=2,
+        rounds=realtime_rounds,
     )
     c.extra["emulator CPU s per simulated s (serve loop, incl. idle before start)"] = [
         round(x, 4) for x in cpu
@@ -338,12 +338,14 @@ def bench_vcan() -> list[Comparison]:
 
 
 def main() -> None:
+    kind = vcan_kind()
+    if kind == "vm":  # the VM is ~6x slower: only what needs vcan, one realtime run
+        report("emulator_vcan_vm", bench_vcan(realtime_rounds=1))
+        return
     comparisons = bench_virtual()
-    if vcan_kind() != "none":
+    if kind == "native":
         comparisons += bench_vcan()
-        report("emulator_vcan" if vcan_kind() == "native" else "emulator_vcan_vm", comparisons)
-    else:
-        report("emulator", comparisons)
+    report("emulator" if kind == "none" else "emulator_vcan", comparisons)
 
 
 if __name__ == "__main__":
