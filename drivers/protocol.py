@@ -143,6 +143,10 @@ class FrameCodec:
         ):
             v = values[name]
             if is_float:
+                if not (f.minimum is None or f.minimum <= v) or not (
+                    f.maximum is None or v <= f.maximum
+                ):
+                    raise ValueError(f"{self.name}.{name} = {v!r}: outside the DBC range")
                 bits = int.from_bytes(struct.pack(fmt, v), "little")
             else:
                 if scaled:

@@ -213,3 +213,12 @@ def test_hil_dbc_writes_another_node(tmp_path) -> None:
     assert r.returncode == 2 and "node id" in r.stderr and "Traceback" not in r.stderr
     r = _hil("dbc")
     assert r.returncode == 0 and "BO_ 289 ENCODER" in r.stdout
+
+
+def test_every_f32_command_value_is_in_the_dbc_range_and_nan_is_refused() -> None:
+    biggest = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]  # the largest finite f32
+    for v in (biggest, -biggest):
+        values = {"value": v, "seq": 0, "mode": 1, "enable": 1, "fault_reset": 0, "saturated": 0}
+        assert PROTO.encode("COMMAND", values) == DB.get_message_by_name("COMMAND").encode(values)
+    with pytest.raises(ValueError):
+        PROTO.encode("COMMAND", {**values, "value": math.nan})
