@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import random
+import sys
+import time
 
 import pytest
 
@@ -74,3 +76,35 @@ def test_ring_memory_is_header_plus_capacity() -> None:
             Ring(empty, 8192, 1)  # an empty file cannot be mapped
     finally:
         os.close(empty)
+
+
+def test_producers_in_several_threads_never_tear_records() -> None:
+    import threading
+
+    producer, consumer = rings(1 << 20, 100_000)
+    barrier = threading.Barrier(4)
+
+    def produce(k: int) -> None:
+        barrier.wait()
+        for i in range(2000):
+            assert producer.put(("/t", i, {"thread": k, "i": i, "pad": "y" * (i % 50)}))
+
+    threads = [threading.Thread(target=produce, args=(k,)) for k in range(4)]
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible: races show
+    try:
+        for t in threads:
+            t.start()
+        got: list = []
+        deadline = time.monotonic() + 30
+        while any(t.is_alive() for t in threads) or producer.depth():
+            consumer.drain(got.append)
+            assert time.monotonic() < deadline, "ring stuck: a torn record"
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
+    consumer.drain(got.append)
+    assert len(got) == 8000
+    for k in range(4):
+        assert [item[2]["i"] for item in got if item[2]["thread"] == k] == list(range(2000))

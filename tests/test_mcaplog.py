@@ -505,3 +505,25 @@ def test_sigterm_to_the_writer_finishes_the_file_after_a_grace_time(tmp_path: Pa
     assert result.complete and result.counts["/hil/cycle"] == 100
     close = mcaplog.LogReader(path).metadata()["hil.log_close"]
     assert close["close_reason"] == "sigterm"
+
+
+def test_put_wait_is_lossless_for_producers_that_may_wait(tmp_path: Path) -> None:
+    cfg = LoggingConfig(queue_size=32, flush_interval_s=0.1)
+    sink = mcaplog.open_sink(tmp_path, cfg)
+    os.kill(sink.pid, signal.SIGSTOP)
+    done: list[bool] = []
+    t = threading.Thread(
+        target=lambda: done.extend(sink.put_wait("/hil/cycle", cycle(i)) for i in range(200))
+    )
+    try:
+        t.start()
+        time.sleep(0.3)
+        assert t.is_alive() and len(done) == 32  # waiting for space, nothing dropped
+    finally:
+        os.kill(sink.pid, signal.SIGCONT)
+    t.join(timeout=30)
+    assert done == [True] * 200
+    result = sink.close()
+    assert result.complete
+    seqs = [r["seq"] for r in mcaplog.read_records(sink.path, "/hil/cycle")]
+    assert seqs == list(range(200))

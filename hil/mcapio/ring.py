@@ -7,6 +7,9 @@ framed as ``<u32 length><u32 crc32>`` + payload; the consumer accepts a record o
 its CRC matches, so a record whose bytes are not yet visible to the other core (weakly
 ordered CPUs) is simply read again a moment later instead of being misread.
 
+One consumer (the writer process); producers are the threads of one process, which take
+turns through a lock held only for the copy (uncontended: about 0.1 us).
+
 Layout: producer counters at offset 0 (write_pos, write_count, dropped), consumer counters
 on their own cache line at 64 (read_pos, read_count), data from 128.
 """
@@ -17,6 +20,7 @@ import mmap
 import os
 import pickle
 import struct
+import threading
 import time
 import zlib
 from collections.abc import Callable
@@ -53,6 +57,7 @@ class Ring:
         self._wpos = 0
         self._wcount = 0
         self._dropped = 0
+        self._lock = threading.Lock()
 
     def prefault(self) -> None:
         """Touch every page now, so the loop never takes a page fault (a first touch of shared
@@ -82,14 +87,42 @@ class Ring:
             return False
         return self._push(payload)
 
-    def _push(self, payload: bytes) -> bool:
+    def put_record_wait(
+        self, topic: str, record: dict, log_time_ns: int | None, timeout_s: float | None
+    ) -> bool:
+        """Like :meth:`put_record`, but wait (polling) for space instead of dropping: for
+        producers that are not real-time (lockstep sims, offline tools). False on timeout."""
+        try:
+            payload = _dumps(
+                (topic, _time_ns() if log_time_ns is None else log_time_ns, record), _PROTOCOL
+            )
+        except Exception:
+            self._count_drop()
+            return False
+        if len(payload) + 8 > self.capacity:
+            self._count_drop()
+            return False
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._push(payload, count_drop=False):
+            if deadline is not None and time.monotonic() >= deadline:
+                self._count_drop()
+                return False
+            time.sleep(0.0005)
+        return True
+
+    def _push(self, payload: bytes, count_drop: bool = True) -> bool:
+        with self._lock:  # producers in several threads of one process take turns here
+            return self._push_locked(payload, count_drop)
+
+    def _push_locked(self, payload: bytes, count_drop: bool) -> bool:
         n = len(payload)
         size = n + 8
         buf = self._buf
         rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
         wpos = self._wpos
         if wpos + size - rpos > self.capacity or self._wcount - rcount >= self.max_records:
-            self._count_drop()
+            if count_drop:
+                self._count_drop_locked()
             return False
         cap = self.capacity
         start = wpos % cap
@@ -109,6 +142,10 @@ class Ring:
         return True
 
     def _count_drop(self) -> None:
+        with self._lock:
+            self._count_drop_locked()
+
+    def _count_drop_locked(self) -> None:
         self._dropped += 1
         _U64.pack_into(self._buf, _OFF_DROPPED, self._dropped)
 

@@ -88,6 +88,17 @@ class Sink:
         """False once the writer is known dead (then records only fill the queue and drop)."""
         return True
 
+    def put_wait(
+        self,
+        topic: str,
+        record: dict,
+        log_time_ns: int | None = None,
+        timeout_s: float | None = None,
+    ) -> bool:
+        """Lossless put for producers that may wait (lockstep ``hil sim``, offline tools):
+        blocks while the queue is full. Never call it from a real-time loop."""
+        return self.put(topic, record, log_time_ns)
+
     def event(self, level: str | int, message: str, *, name: str = "hil", **kw: Any) -> bool:
         """Queue a /hil/events record (foxglove.Log shape)."""
         t = time.time_ns()
@@ -180,6 +191,19 @@ class ProcessSink(Sink):
     def pid(self) -> int:
         """The writer process's pid (tests SIGSTOP/SIGKILL it)."""
         return self._proc.pid
+
+    def put_wait(
+        self,
+        topic: str,
+        record: dict,
+        log_time_ns: int | None = None,
+        timeout_s: float | None = None,
+    ) -> bool:
+        if self._result is not None:
+            return self.put(topic, record, log_time_ns)
+        if timeout_s is None and not self.writer_alive():
+            timeout_s = 0.0  # nobody will ever make space
+        return self._ring.put_record_wait(topic, record, log_time_ns, timeout_s)
 
     def _wait_line(self, timeout_s: float, what: str) -> dict:
         deadline = time.monotonic() + timeout_s
@@ -309,6 +333,20 @@ class ThreadSink(Sink):
     @property
     def queued(self) -> int:
         return len(self._queue)
+
+    def put_wait(
+        self,
+        topic: str,
+        record: dict,
+        log_time_ns: int | None = None,
+        timeout_s: float | None = None,
+    ) -> bool:
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while len(self._queue) >= self._maxlen and self._result is None and self._thread.is_alive():
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            time.sleep(0.0005)
+        return self.put(topic, record, log_time_ns)
 
     def _run(self) -> None:
         with contextlib.suppress(AttributeError, OSError):  # this thread only (tid 0)
@@ -443,6 +481,17 @@ class NoFramesSink(Sink):
 
     def writer_alive(self) -> bool:
         return self._inner.writer_alive()
+
+    def put_wait(
+        self,
+        topic: str,
+        record: dict,
+        log_time_ns: int | None = None,
+        timeout_s: float | None = None,
+    ) -> bool:
+        if topic in FRAME_TOPICS:
+            return True
+        return self._inner.put_wait(topic, record, log_time_ns, timeout_s)
 
     def __getattr__(self, name: str) -> Any:  # pid, queued, ...
         return getattr(self._inner, name)
