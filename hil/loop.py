@@ -559,14 +559,17 @@ class ControlLoop:
                 drive_sat = bool(enc["drive_saturated"])
                 rig_fault = bool(enc["fault"])
                 last_enc_n = n
-                missed_row = 0
+            # deadlines without a measurement in a row: skipped ones and missing ENCODERs
+            missed_row += skipped_now
+            if enc is not None:
+                gap, missed_row = missed_row, 0
             else:
                 res.encoder_missing += 1
                 missed_row += 1
+                gap = missed_row
                 rig_fault = False
                 if missed_row == 1:
                     self.event("warning", f"ENCODER({seq16}) missing: last measurement repeated")
-            missed_row_total = missed_row + skipped_now
             # ---- state machine: what this cycle's COMMAND is
             value, mode, enable, reset, sat = 0.0, self.mode_off, 0, 0, 0
             u_raw = 0.0
@@ -574,9 +577,9 @@ class ControlLoop:
             rate_limited = False
             reference, sp = self.setpoint.step(t_s)
             compute_us = 0.0
-            if missed_row_total > max_missed:
+            if gap > max_missed:
                 self._fault(
-                    f"{missed_row_total} cycles in a row without ENCODER "
+                    f"{gap} cycles in a row without ENCODER "
                     f"(timing.max_missed_cycles = {max_missed})"
                 )
             elif self.state == "starting":
@@ -657,7 +660,7 @@ class ControlLoop:
                     "lateness_us": lateness_us,
                     "cycle_us": cycle_us,
                     "encoder_missing": enc is None,
-                    "missed_in_a_row": missed_row_total,
+                    "missed_in_a_row": missed_row,
                     "skipped_cycles": skipped_now,
                     "flags": enable | (reset << 1) | (sat << 2),
                     "state": self.state,

@@ -276,6 +276,16 @@ def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
     assert res.running_cycles >= res.cycles - 3
 
 
+def _cycles_logged(folder: Path) -> bool:
+    """True once an (unfinished) log in ``folder`` holds a /hil/cycle record."""
+    for path in folder.glob("*.mcap"):
+        try:
+            return next(LogReader(path).records("/hil/cycle"), None) is not None
+        except Exception:  # a file still being started
+            return False
+    return False
+
+
 def test_sigint_stops_with_mode_0_last_and_a_readable_log(tmp_path):
     """SIGINT to a real `hil sim` process: exit 0, last COMMAND mode 0, a complete MCAP."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -299,9 +309,8 @@ def test_sigint_stops_with_mode_0_last_and_a_readable_log(tmp_path):
     )
     try:
         deadline = time.monotonic() + 60
-        while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(1.5)  # the loop is running by now (the log opens just before it)
+        while not _cycles_logged(tmp_path) and time.monotonic() < deadline:
+            time.sleep(0.2)  # until the writer has flushed a chunk with loop cycles in it
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:

@@ -1,0 +1,188 @@
+"""`hil emulate` and `hil run` as two real processes on vcan0; the run's MCAP read back.
+
+Behaviour only (Python is ~6x slower in the VM): lockstep, and a 10 ms realtime period with
+timeouts wide enough for the VM. A third socket on vcan0 watches the traffic (the rig's EMCY
+and HEARTBEAT, the daemon's COMMANDs) to know when each side is up, never how fast.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+import yaml
+
+from drivers.protocol import COMMAND, HEARTBEAT, FrameDecoder, Protocol
+from hil.mcaplog import LogReader, is_complete
+
+pytestmark = pytest.mark.vcan
+
+ROOT = Path(__file__).resolve().parents[2]
+BASE_CONFIG = ROOT / "configs" / "ma_hori_stable.yaml"
+PROTO = Protocol()
+STATES = PROTO.choices("HEARTBEAT", "state")
+START_TIMEOUT_S = 180.0  # a cold Python start in the VM
+RUN_TIMEOUT_S = 300.0
+
+
+def write_config(tmp_path: Path, channel: str, name: str, watchdog_s: float, **timing) -> Path:
+    data = yaml.safe_load(BASE_CONFIG.read_text())
+    data["name"] = name
+    data["bus"] = {"interface": "socketcan", "channel": channel}
+    data["rig"].update(watchdog_s=watchdog_s, sync_timeout_s=5.0)
+    data["timing"].update(timing)
+    data["logging"] = {"dir": str(tmp_path / "logs")}
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+class Watcher:
+    """A passive socket on the bus, kernel-filtered to the frames it waits for.
+
+    Opened just before it is needed: an idle socket's receive queue fills (a few hundred
+    frames) and the kernel then drops what comes next, the very frame waited for.
+    """
+
+    def __init__(self, channel: str, *names: str):
+        filters = [{"can_id": PROTO.ids[n], "can_mask": 0x7FF, "extended": False} for n in names]
+        self.bus = can.Bus(interface="socketcan", channel=channel, can_filters=filters)
+        self.dec = FrameDecoder(PROTO, names)
+
+    def wait(self, name: str, pred=lambda v: True, timeout: float = START_TIMEOUT_S) -> dict:
+        end = time.monotonic() + timeout
+        while (left := end - time.monotonic()) > 0:
+            msg = self.bus.recv(left)
+            if msg is None:
+                break
+            got = self.dec.decode(msg)
+            if got is not None and got[0] == name and pred(got[1]):
+                return got[1]
+        raise AssertionError(f"no matching {name} within {timeout} s")
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+def start_emulator(config: Path, tmp_path: Path, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "plant_emulator", str(config), "--no-state-log", "-q"]
+    cmd += ["--boot-file", str(tmp_path / "boot"), *args]
+    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def hil_run(config: Path, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "hil", "run", str(config), "--json", "-q", *args]
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+    )
+
+
+def finish(proc: subprocess.Popen, timeout: float = RUN_TIMEOUT_S) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, out, err
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    finish(proc, 60)
+
+
+def _commands(by: dict) -> list[dict]:
+    return [r for r in by["/can/tx"] if r["arbitration_id"] == PROTO.ids["COMMAND"]]
+
+
+def test_lockstep_run_against_hil_emulate_and_a_second_run_resets_the_latch(
+    vcan_channel, tmp_path
+) -> None:
+    cfg = write_config(tmp_path, vcan_channel, "lockstep", 3.0)
+    watcher = Watcher(vcan_channel, HEARTBEAT)
+    emu = start_emulator(cfg, tmp_path, "--lockstep")
+    try:
+        watcher.wait(HEARTBEAT)  # the emulator is up
+        watcher.close()
+        rc, out, err = finish(hil_run(cfg, "--lockstep", "--duration", "0.3"))
+        assert rc == 0, err
+        s = json.loads(out)
+        assert s["state"] == "finished" and s["cycles"] == 300, s
+        assert s["encoder_missing"] == 0 and s["log_complete"]
+        by = LogReader(s["log"]).by_topic()
+        cyc = by["/hil/cycle"]
+        assert [c["seq"] for c in cyc] == list(range(300))
+        assert cyc[-1]["speed_rad_s"] > 30  # the 50 rad/s step is under way on the rig
+        assert all(c["state"] == "running" for c in cyc)
+        cmds = _commands(by)
+        assert cmds[-1]["data"][6] == 0 and len(cmds) == 301
+        assert len(by["/can/rx"]) >= 300 and by["/hil/config"] and by["/hil/stats"]
+        # the first run is gone: the rig's command watchdog trips and latches (its
+        # heartbeat says fault until a reset edge)
+        watcher = Watcher(vcan_channel, HEARTBEAT)
+        watcher.wait(HEARTBEAT, lambda v: v["state"] == STATES["fault"], timeout=60)
+        watcher.close()
+        rc, out, err = finish(hil_run(cfg, "--lockstep", "--duration", "0.2"))
+        assert rc == 0, err
+        s2 = json.loads(out)
+        assert s2["state"] == "finished", s2
+        events = [r["message"] for r in LogReader(s2["log"]).records("/hil/events")]
+        assert any("starting -> resetting" in m for m in events), events
+        assert any("resetting -> running" in m for m in events), events
+        assert s2["steps"], "the second run controlled after the reset"
+    finally:
+        stop(emu)
+        watcher.close()
+
+
+def test_realtime_run_10ms_sigterm_stops_with_mode_0_and_a_readable_log(
+    vcan_channel, tmp_path
+) -> None:
+    cfg = write_config(
+        tmp_path,
+        vcan_channel,
+        "realtime",
+        5.0,
+        period_s=0.01,
+        encoder_timeout_s=0.008,
+        max_missed_cycles=1000,
+    )
+    watcher = Watcher(vcan_channel, HEARTBEAT)
+    emu = start_emulator(cfg, tmp_path, "--realtime")
+    run = None
+    try:
+        watcher.wait(HEARTBEAT)
+        watcher.close()
+        watcher = Watcher(vcan_channel, COMMAND)
+        run = hil_run(cfg, "--duration", "120")
+        watcher.wait(COMMAND, lambda v: v["mode"] == 1)  # the loop is running
+        time.sleep(2.0)
+        run.send_signal(signal.SIGTERM)
+        rc, out, err = finish(run)
+        assert rc == 0, err
+        s = json.loads(out)
+        assert s["state"] == "stopped" and s["cycles"] > 10, s
+        path = Path(s["log"])
+        assert is_complete(path)
+        by = LogReader(path).by_topic()
+        cmds = _commands(by)
+        assert cmds[-1]["data"][6] == 0  # mode 0 last
+        cyc = by["/hil/cycle"]
+        assert len(cyc) == s["cycles"]
+        seqs = [c["seq"] for c in cyc]
+        assert seqs == sorted(seqs) and seqs[-1] + 1 == s["cycles"] + s["skipped_cycles"]
+        assert any(not c["encoder_missing"] for c in cyc)
+        assert by["/hil/stats"]
+    finally:
+        if run is not None:
+            stop(run)
+        stop(emu)
+        watcher.close()
