@@ -14,6 +14,7 @@ from hil.commands.sim import (
     Stopper,
     add_common_arguments,
     checked_duration,
+    finite,
     open_log,
     print_summary,
     summary,
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
         cfg, result, config_path=str(args.config), log=log, wall_s=time.perf_counter() - wall0
     )
     if args.json:
-        print(json.dumps(s, indent=1, default=str))
+        print(json.dumps(finite(s), indent=1, default=str, allow_nan=False))
     else:
         print_summary(s, "run")
     return 0 if result.state in ("finished", "stopped") else 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -144,6 +145,17 @@ def summary(
     return out
 
 
+def finite(value):
+    """NaN/inf to None, recursively: --json output is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite(v) for v in value]
+    return value
+
+
 def _fmt(x, spec: str = ".3g") -> str:
     return "-" if x is None else format(x, spec)
 
@@ -253,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
         extra={"emulator": sim.emulator_counters, "seed": args.seed},
     )
     if args.json:
-        print(json.dumps(s, indent=1, default=str))
+        print(json.dumps(finite(s), indent=1, default=str, allow_nan=False))
     else:
         print_summary(s, "sim")
     return 0 if sim.result.state in ("finished", "stopped") else 1
