@@ -310,3 +310,109 @@ def test_damped_model_with_load_torque_matches_dop853() -> None:
     # as for the undamped scenarios: DOP853's own error, 20x margin
     assert err[:, 0::2].max() < 2e-9, err[:, 0::2].max()
     assert err[:, 1::2].max() < 2e-6, err[:, 1::2].max()
+
+
+def _coulomb_reference(us, fc, max_step=np.inf):
+    """DOP853 with events for backlash and stick-slip Coulomb friction at the motor."""
+
+    def mesh_torque(x, side):
+        return KG * (x[0] - x[2] - side * DELTA) if side else 0.0
+
+    def rhs(t, x, u, side, f):
+        tm, wm, tg, wg, tl, wl = x
+        mesh = mesh_torque(x, side)
+        shaft = KS * (tg - tl)
+        dwm = 0.0 if f == 0 else (u - mesh - f * fc) / JM
+        return [wm if f else 0.0, dwm, wg, (mesh - shaft) / JG, wl, shaft / JL]
+
+    def events(side, f, u, nudge):
+        evs, actions = _edge_events(side)
+        evs = list(evs)
+        actions = [("side", a) for a in actions]
+        if f and nudge:
+            pass  # just started to slide from rest: no stop event for the first 1e-9 s
+        elif f:
+
+            def stop(t, y, *a):
+                return y[1]
+
+            stop.terminal, stop.direction = True, -f
+            evs.append(stop)
+            actions.append(("stop", 0))
+        else:
+
+            def slip_pos(t, y, *a):
+                return u - mesh_torque(y, side) - fc
+
+            def slip_neg(t, y, *a):
+                return u - mesh_torque(y, side) + fc
+
+            slip_pos.terminal = slip_neg.terminal = True
+            slip_pos.direction, slip_neg.direction = 1, -1
+            evs += [slip_pos, slip_neg]
+            actions += [("f", 1), ("f", -1)]
+        return evs, actions
+
+    # scipy finds an event at the start of an interval when its function starts at 0 and
+    # moves the wrong way by rounding; a motor that starts to slide from rest (speed exactly
+    # 0) is therefore integrated for 1e-9 s before its stop event is armed
+    x, side, f, out, switches = np.zeros(6), 0, 0, [], 0
+    nudge_until = -1.0
+    for k, u in enumerate(us):
+        t0, t1 = k * DT, (k + 1) * DT
+        if f == 0 and abs(u - mesh_torque(x, side)) > fc:  # the new input breaks it loose
+            f = 1 if u - mesh_torque(x, side) > 0 else -1
+            nudge_until = t0 + 1e-9
+        while t0 < t1:
+            nudge = t0 < nudge_until
+            evs, actions = events(side, f, u, nudge)
+            t_end = min(t1, nudge_until) if nudge else t1
+            sol = solve_ivp(
+                rhs,
+                (t0, t_end),
+                x,
+                method="DOP853",
+                args=(u, side, f),
+                rtol=1e-13,
+                atol=1e-15,
+                events=evs,
+                max_step=max_step,
+            )
+            if sol.status != 1:
+                x, t0 = sol.y[:, -1].copy(), t_end
+                continue
+            i = next(i for i, te in enumerate(sol.t_events) if len(te))
+            x, t0 = sol.y_events[i][0].copy(), sol.t_events[i][0]
+            kind, val = actions[i]
+            switches += 1
+            if kind == "side":
+                side = val
+            elif kind == "f":
+                f = val
+                nudge_until = t0 + 1e-9
+            else:  # motor speed reached zero: stick, or slide the other way
+                x[1] = 0.0
+                tnet = u - mesh_torque(x, side)
+                f = 0 if abs(tnet) <= fc else (1 if tnet > 0 else -1)
+                nudge_until = t0 + 1e-9
+        out.append(x.copy())
+    return np.array(out), switches
+
+
+def test_coulomb_stick_slip_with_backlash_matches_dop853() -> None:
+    """Stick-slip at the motor through the torque reversals, with the backlash rattling.
+
+    The reference needs max_step 20 us: without it DOP853 stepped over a gap excursion that
+    began exactly at an edge (its event function started at 0) and went on in the wrong
+    region; the plant had located it (checked: with the cap both agree to 1e-8 rad/s)."""
+    fc = 0.8
+    us = [2.0 * math.sin(2 * math.pi * 10 * k * DT) for k in range(200)]
+    ref, switches = _coulomb_reference(us, fc, max_step=2e-5)
+    got, plant = run_plant(us, rig=RigConfig(model=ThreeInertiaParams(coulomb_nm=fc)))
+    assert plant.events == switches > 50
+    stuck_steps = int(np.sum(ref[:, 1] == 0.0))
+    assert stuck_steps > 10 and stuck_steps == int(np.sum(got[:, 1] == 0.0))
+    err = np.abs(got - ref)
+    # the same DOP853 floor as without friction; 20x margin
+    assert err[:, 0::2].max() < 2e-9, err[:, 0::2].max()
+    assert err[:, 1::2].max() < 2e-6, err[:, 1::2].max()
