@@ -155,10 +155,14 @@ def test_every_sync_answered_like_the_plant_driven_directly(vcan_channel, tmp_pa
     assert sum(a["drive_saturated"] for a in answers) > 10  # 4.2 and 4.8 Nm were clamped
 
 
-def test_watchdog_sync_loss_latch_and_reset_edge(vcan_channel, tmp_path) -> None:
+def test_faults_latch_reset_then_a_restarted_rig_realtime_and_lost_interface(
+    vcan_channel, tmp_path
+) -> None:
+    """One emulator process through the fault cycle, then a restarted one (one VM start less)."""
     config = write_config(tmp_path, vcan_channel, watchdog_s=1.0, sync_timeout_s=0.5)
+    boot_file = tmp_path / "rig.boot"
     master = Master(vcan_channel)
-    emu = EmulatorProcess(config, tmp_path, "--lockstep")
+    emu = EmulatorProcess(config, tmp_path, "--lockstep", boot_file=boot_file)
     seq = 0
 
     def cycle(*, command: bool = True, value: float = 1.0, reset: int = 0) -> dict:
@@ -171,7 +175,10 @@ def test_watchdog_sync_loss_latch_and_reset_edge(vcan_channel, tmp_path) -> None
         return enc
 
     try:
-        master.wait("HEARTBEAT", timeout=START_TIMEOUT_S)
+        hb = master.wait("HEARTBEAT", timeout=START_TIMEOUT_S)
+        assert hb == {"state": STATES["boot_up"], "boot_counter": 0}
+        hb = master.wait("HEARTBEAT")
+        assert hb == {"state": STATES["ready"], "boot_counter": 0}
         for _ in range(20):
             enc = cycle()
         assert enc["enabled"] == 1 and enc["fault"] == 0 and enc["booted"] == 1
@@ -203,33 +210,19 @@ def test_watchdog_sync_loss_latch_and_reset_edge(vcan_channel, tmp_path) -> None
         enc = cycle(command=False)
         assert enc["sync_lost"] == 1 and enc["fault"] == 1 and enc["enabled"] == 0
         rc, stats, err = emu.stop()
+        master.wait("HEARTBEAT", lambda v: v["state"] == STATES["stopped"])
     finally:
         emu.stop(signal.SIGKILL)
-        master.close()
     assert rc == 0, err
     assert stats["trip_command_timeout"] == 1 and stats["trip_sync_timeout"] == 1
     assert stats["fault_resets"] == 1
 
-
-def test_heartbeat_boot_counter_realtime_and_lost_interface(vcan_channel, tmp_path) -> None:
-    config = write_config(tmp_path, vcan_channel, watchdog_s=60.0, sync_timeout_s=60.0)
-    boot_file = tmp_path / "rig.boot"
-    master = Master(vcan_channel)
-    first = EmulatorProcess(config, tmp_path, boot_file=boot_file)
-    try:
-        hb = master.wait("HEARTBEAT", timeout=START_TIMEOUT_S)
-        assert hb == {"state": STATES["boot_up"], "boot_counter": 0}
-        hb = master.wait("HEARTBEAT")
-        assert hb == {"state": STATES["ready"], "boot_counter": 0}
-        rc, stats, err = first.stop()
-        assert rc == 0, err
-    finally:
-        first.stop(signal.SIGKILL)
-
-    second = EmulatorProcess(config, tmp_path, "--realtime", boot_file=boot_file)
+    # 5. the rig restarts (realtime plant this time): recognisable by its boot counter
+    relaxed = write_config(tmp_path, vcan_channel, watchdog_s=60.0, sync_timeout_s=60.0)
+    second = EmulatorProcess(relaxed, tmp_path, "--realtime", boot_file=boot_file)
     try:
         hb = master.wait("HEARTBEAT", lambda v: v["state"] == STATES["boot_up"], START_TIMEOUT_S)
-        assert hb["boot_counter"] == 1  # a restarted rig is recognisable
+        assert hb["boot_counter"] == 1
         # realtime plant clock at a 10 ms period: every SYNC answered, rig time moving on
         times = []
         for seq in range(30):
@@ -237,10 +230,12 @@ def test_heartbeat_boot_counter_realtime_and_lost_interface(vcan_channel, tmp_pa
             master.command(seq, 0.5)
             times.append(enc["rig_time_us"])
             time.sleep(0.01)
+        assert enc["booted"] == 1  # no DAEMON_HEARTBEAT since this boot
         steps = [(b - a) % 65536 for a, b in zip(times, times[1:], strict=False)]
         assert all(s > 0 for s in steps)
         if os.geteuid() != 0:
             pytest.skip("taking vcan0 down needs root")
+        # 6. the interface goes down: the emulator exits 1 with a clear line, the master sees it
         subprocess.run(["ip", "link", "set", vcan_channel, "down"], check=True)
         try:
             rc, _, err = second.stop(sig=0)  # no signal: it must exit by itself
