@@ -46,10 +46,11 @@ MIN_RING_BYTES = 1 << 20
 WRITER_START_TIMEOUT_S = 60.0
 WRITER_CLOSE_TIMEOUT_S = 120.0
 
-#: Compressed bytes per cycle, measured by bench/bench_mcaplog.py (zstd, noisy values,
-#: chunks of 0.5 s): cycle record + /can/rx + /can/tx, and the cycle record alone.
-BYTES_PER_CYCLE_WITH_FRAMES = 260
-BYTES_PER_CYCLE_NO_FRAMES = 160
+#: Compressed bytes per cycle, measured (zstd, 0.5 s chunks): bench/bench_mcaplog.py gives
+#: 252 for /hil/cycle + /can/rx + /can/tx with noisy values and 155 for /hil/cycle alone; a
+#: `hil sim` log (also /plant/state, heartbeats, stats) took 371.
+BYTES_PER_CYCLE_WITH_FRAMES = 380
+BYTES_PER_CYCLE_NO_FRAMES = 260
 #: Safety factor on the estimate (other compression, noisier data).
 SPACE_MARGIN = 2.0
 
