@@ -261,6 +261,10 @@ class ControlLoop:
         #: the bus's answers are already queued when send() returns (hil sim's in-process rig)
         self.synchronous = answers_synchronously
         self.sink = sink or NullSink()
+        if self.lockstep and hasattr(self.sink, "put_wait"):  # no deadlines: lose nothing
+            self._put = lambda topic, rec, t=None: self.sink.put_wait(topic, rec, t, 1.0)
+        else:
+            self._put = self.sink.put
         self.should_stop = should_stop or (lambda: False)
         self.on_progress = on_progress
         t = cfg.timing
@@ -304,13 +308,13 @@ class ControlLoop:
         self.result.events.append((level, message))
         t = time.time_ns()
         rec = schemas.event(level, message, name="hil.loop", time_ns=t)
-        self.sink.put(EVENTS, rec, self._log_time if self.lockstep else t)
+        self._put(EVENTS, rec, self._log_time if self.lockstep else t)
 
     def _send(self, msg: can.Message) -> bool:
         ok = self.bus.send(msg)
         if self._log_frames:
             msg.timestamp = msg.timestamp or time.time()
-            self.sink.put(CAN_TX, frame_record(msg, "tx"), self._log_time)
+            self._put(CAN_TX, frame_record(msg, "tx"), self._log_time)
         return ok
 
     def _sync(self, seq16: int) -> None:
@@ -399,7 +403,7 @@ class ControlLoop:
                     )
                 return None
             if self._log_frames:
-                self.sink.put(CAN_RX, frame_record(msg, "rx"), self._log_time)
+                self._put(CAN_RX, frame_record(msg, "rx"), self._log_time)
             got = decode(msg)
             if got is None:
                 continue
@@ -418,7 +422,7 @@ class ControlLoop:
             if msg is None:
                 return
             if self._log_frames:
-                self.sink.put(CAN_RX, frame_record(msg, "rx"), self._log_time)
+                self._put(CAN_RX, frame_record(msg, "rx"), self._log_time)
             got = self.decoder.decode(msg)
             if got is None:
                 continue
@@ -492,14 +496,14 @@ class ControlLoop:
             "bus_load": self.load.load_worst,
             "final": final,
         }
-        self.sink.put(STATS, rec, self._log_time)
+        self._put(STATS, rec, self._log_time)
 
     def _cycles(self) -> None:  # noqa: C901 - one cycle, read top to bottom
         cfg = self.cfg
         res = self.result
         clock = self.clock
         ctrl = self.ctrl
-        sink = self.sink
+        put = self._put
         lockstep = self.lockstep
         period_ns = self.period_ns
         period_s = self.period_s
@@ -629,7 +633,7 @@ class ControlLoop:
             res.reference.append(reference)
             res.speed.append(speed)
             res.saturated.append(sat)
-            sink.put(
+            put(
                 CYCLE,
                 {
                     "seq": n,

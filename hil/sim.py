@@ -141,7 +141,7 @@ def run_sim(
 
     def on_state(rec: dict) -> None:
         true_speed.append(rec.get("motor_speed_rad_s", float("nan")))
-        sink.put(PLANT_STATE, rec, round(rec["plant_time_s"] * 1e9))
+        sink.put_wait(PLANT_STATE, rec, round(rec["plant_time_s"] * 1e9), 1.0)
 
     loop = ControlLoop(  # checks the bus load before the rig exists
         cfg,

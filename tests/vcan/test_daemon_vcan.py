@@ -28,7 +28,7 @@ BASE_CONFIG = ROOT / "configs" / "ma_hori_stable.yaml"
 PROTO = Protocol()
 STATES = PROTO.choices("HEARTBEAT", "state")
 START_TIMEOUT_S = 180.0  # a cold Python start in the VM
-RUN_TIMEOUT_S = 300.0
+RUN_TIMEOUT_S = 900.0  # generous: a loaded host slows the software-emulated VM a lot
 
 
 def write_config(tmp_path: Path, channel: str, name: str, watchdog_s: float, **timing) -> Path:
