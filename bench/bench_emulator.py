@@ -253,20 +253,23 @@ def _spawn_emulator(tmp: Path, *args: str) -> tuple[subprocess.Popen, Path]:
     return proc, stats
 
 
-def _wait_heartbeat(bus: RigBus, timeout_s: float = 240.0) -> None:
+def _wait_boot(bus: RigBus, timeout_s: float = 600.0) -> None:
+    """Until a HEARTBEAT with state boot_up: the new process is up (not a previous one's)."""
     dec = FrameDecoder(PROTO, DAEMON_RX)
+    boot_up = PROTO.choices("HEARTBEAT", "state")["boot_up"]
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         msg = bus.recv(1.0)
-        if msg is not None and (got := dec.decode(msg)) and got[0] == "HEARTBEAT":
+        got = dec.decode(msg) if msg is not None else None
+        if got and got[0] == "HEARTBEAT" and got[1]["state"] == boot_up:
             return
-    raise RuntimeError("the emulator never sent a HEARTBEAT")
+    raise RuntimeError("the emulator never sent its boot-up HEARTBEAT")
 
 
 def _stop(proc: subprocess.Popen, stats: Path) -> dict:
     proc.send_signal(signal.SIGTERM)
     proc.wait(120)
-    return json.loads(stats.read_text())
+    return json.loads(stats.read_text()) if stats.exists() else {}
 
 
 def bench_vcan(realtime_rounds: int = 2) -> list[Comparison]:
@@ -280,7 +283,7 @@ def bench_vcan(realtime_rounds: int = 2) -> list[Comparison]:
     )
     proc, stats = _spawn_emulator(tmp, "--lockstep")
     try:
-        _wait_heartbeat(master_bus)
+        _wait_boot(master_bus)
         master = _Master(master_bus)
         a = can.Bus(interface="socketcan", channel="vcan0")
         b = can.Bus(interface="socketcan", channel="vcan0", can_filters=PROTO.filters(["SYNC"]))
@@ -311,22 +314,28 @@ def bench_vcan(realtime_rounds: int = 2) -> list[Comparison]:
     def run_realtime() -> None:
         p, s = _spawn_emulator(tmp, "--realtime")
         try:
-            _wait_heartbeat(master_bus)
+            _wait_boot(master_bus)
             rates.append(_Master(master_bus).cycles_at(1000.0, 5.0) / 5.0)
         finally:
             st = _stop(p, s)
-        cpu.append(st["serve_cpu_s"] / st["serve_wall_s"])
+        if st:
+            cpu.append(st["serve_cpu_s"] / st["serve_wall_s"])
 
     def idle() -> None:
         time.sleep(0.001)
 
-    c = compare_runs(
-        f"vcan: `hil emulate --realtime`, 5 s at 1 kHz ({where})",
-        run_realtime,
-        "sleep 1 ms (placeholder)",
-        idle,
-        rounds=realtime_rounds,
-    )
+    try:
+        c = compare_runs(
+            f"vcan: `hil emulate --realtime`, 5 s at 1 kHz ({where})",
+            run_realtime,
+            "sleep 1 ms (placeholder)",
+            idle,
+            rounds=realtime_rounds,
+        )
+    except Exception as exc:  # keep the round-trip figures
+        print(f"realtime CPU run failed: {type(exc).__name__}: {exc}", flush=True)
+        master_bus.shutdown()
+        return out
     c.extra["emulator CPU s per simulated s (serve loop, incl. idle before start)"] = [
         round(x, 4) for x in cpu
     ]
