@@ -161,7 +161,7 @@ class ProcessSink(Sink):
         fds = (file_fd, ring_fd, child.fileno())
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "hil.mcapio.writer_proc", *map(str, fds), json.dumps(args)],
+                [sys.executable, "-m", "hil.mcapio.writer_proc", *map(str, fds)],
                 pass_fds=fds,
                 stdin=subprocess.DEVNULL,
                 env=env,
@@ -175,6 +175,7 @@ class ProcessSink(Sink):
         self._sock = parent
         self._buffer = b""
         try:
+            parent.sendall(json.dumps(args).encode() + b"\n")
             self._wait_line(WRITER_START_TIMEOUT_S, "start")
         except BaseException:
             self._proc.kill()

@@ -1,7 +1,8 @@
-"""The writer process: ``python -m hil.mcapio.writer_proc FILE_FD RING_FD CTL_FD ARGS_JSON``.
+"""The writer process: ``python -m hil.mcapio.writer_proc FILE_FD RING_FD CTL_FD``.
 
 Started by :class:`hil.mcapio.sink.ProcessSink` with the log file (already created by the
-parent, so path errors surface there), the shared ring and a control socket. It polls the
+parent, so path errors surface there), the shared ring and a control socket, whose first
+line carries its arguments (JSON). It polls the
 ring, sleeping on the control socket between batches; a ``close`` line or the socket's EOF
 (the parent died, even by SIGKILL) makes it drain the ring and finish a valid file. SIGINT
 is ignored (a terminal's Ctrl-C is the parent's to handle); SIGTERM finishes the file within
@@ -39,16 +40,26 @@ def normal_scheduling() -> None:
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
 
 
+def _read_line(ctl: socket.socket) -> bytes:
+    data = b""
+    while not data.endswith(b"\n"):
+        chunk = ctl.recv(65536)
+        if not chunk:
+            raise SystemExit("hil.mcapio.writer_proc: control socket closed before the arguments")
+        data += chunk
+    return data
+
+
 def main(argv: list[str]) -> int:
     file_fd, ring_fd, ctl_fd = (int(a) for a in argv[:3])
-    args = json.loads(argv[3])
+    ctl = socket.socket(fileno=ctl_fd)
+    args = json.loads(_read_line(ctl))  # not on the command line: ps shows no run metadata
     normal_scheduling()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     term_at: list[float] = []
     grace_s = float(args.get("term_grace_s", TERM_GRACE_S))
     signal.signal(signal.SIGTERM, lambda *_: term_at.append(time.monotonic() + grace_s))
 
-    ctl = socket.socket(fileno=ctl_fd)
     ring = Ring(ring_fd, args["capacity"], args["max_records"])
     os.close(ring_fd)
     stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
