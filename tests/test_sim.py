@@ -380,3 +380,37 @@ def test_speed_and_count_follow_the_plant(field):
     # count-difference speed: within one count per period of the true mean speed
     mean_true = np.diff(ang) / cfg.timing.period_s
     assert np.abs(sp[1:] - mean_true).max() <= step / cfg.timing.period_s + 1e-9
+
+
+def test_a_rig_fault_while_running_is_a_fault_with_mode_0():
+    """ENCODER(150) reports a tripped watchdog and a latched fault: FAULT at that cycle,
+    its COMMAND is mode 0, and nothing follows."""
+    import can
+
+    def tamper(msg):
+        if msg.arbitration_id == 0x121 and msg.data[6] == 150:
+            data = bytearray(msg.data)
+            data[7] |= 0b110  # bits 57 (watchdog_tripped) and 58 (fault)
+            return can.Message(arbitration_id=0x121, is_extended_id=False, data=bytes(data))
+        return msg
+
+    from hil.mcapio.sink import Sink
+
+    class Commands(Sink):
+        def __init__(self):
+            self.modes = []
+
+        def put(self, topic, record, log_time_ns=None):
+            if topic == "/can/tx" and record["arbitration_id"] == 0x131:
+                self.modes.append(
+                    (int.from_bytes(bytes(record["data"][4:6]), "little"), record["data"][6])
+                )
+            return True
+
+        dropped = 0
+
+    k = Commands()
+    res = run_sim(load_config(STABLE), k, duration_s=0.3, tamper=tamper).result
+    assert res.state == "fault" and "watchdog_tripped" in res.reason
+    assert res.last_seq == 150
+    assert k.modes[-1] == (150, 0) and k.modes[-2] == (149, 1)
