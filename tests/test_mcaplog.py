@@ -268,7 +268,9 @@ def _gone(pid: int) -> bool:
     return state in ("Z", "X")
 
 
-def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
+def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     flush_s = 0.1  # the rest of the 0.5 s budget absorbs a loaded machine's scheduling delays
     proc, path, writer_pid = _start_producer(tmp_path, flush_s)
     t_kill = time.time_ns()
@@ -281,12 +283,7 @@ def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(tmp_pat
     assert not mcaplog.is_complete(path)
     with pytest.raises(Exception), open(path, "rb") as f:  # noqa: B017 - unreadable as it is
         list(make_reader(f).iter_messages())
-    r = subprocess.run(
-        [sys.executable, "-m", "hil", "log", "recover", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = _hil(capsys, "log", "recover", str(path))
     assert r.returncode == 0, r.stderr
     out = mcaplog.recovered_path(path)
     assert out.exists() and "unfinished" in r.stdout and "lost" in r.stdout
@@ -387,8 +384,8 @@ def test_free_disk_check_refuses_a_run_that_cannot_fit(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="MB free"):
         mcaplog.open_sink(tmp_path / "d", FAST, duration_s=1e12)
     assert not (tmp_path / "d").exists() or not any((tmp_path / "d").iterdir())
-    need = mcaplog.check_free_space(tmp_path, 3600.0)
-    assert need == mcaplog.expected_log_bytes(3600.0)
+    need = mcaplog.check_free_space(tmp_path, 60.0)  # fits even a VM's small /tmp
+    assert need == mcaplog.expected_log_bytes(60.0)
     assert mcaplog.expected_log_bytes(10, frames=False) < mcaplog.expected_log_bytes(10)
 
 

@@ -43,7 +43,7 @@ log = logging.getLogger("hil.mcaplog")
 #: Ring bytes per queued record (a pickled 25-field cycle record is ~0.53 kB, a frame ~0.25 kB).
 RING_BYTES_PER_RECORD = 640
 MIN_RING_BYTES = 1 << 20
-WRITER_START_TIMEOUT_S = 60.0
+WRITER_START_TIMEOUT_S = 120.0
 WRITER_CLOSE_TIMEOUT_S = 120.0
 
 #: Compressed bytes per cycle, measured (zstd, 0.5 s chunks): bench/bench_mcaplog.py gives
