@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import os
 import sys
 import traceback
@@ -53,7 +54,24 @@ def _load_command(name: str):
         raise
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _exists(name: str) -> bool:
+    """Whether a subcommand's module exists, without importing it (imports cost seconds)."""
+    return importlib.util.find_spec(f"hil.commands.{name}") is not None
+
+
+def _selected(argv: list[str]) -> str | None:
+    """The subcommand named on the command line: the first word that is one."""
+    for word in argv:
+        if word in SUBCOMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the selected subcommand's module is imported (all if ``argv`` is None)."""
+    selected = _selected(argv) if argv is not None else None
     parser = argparse.ArgumentParser(
         prog="hil",
         description=(
@@ -65,11 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, help_text in SUBCOMMANDS.items():
-        module = _load_command(name)
-        if module is None:
+        load = argv is None or name == selected
+        module = _load_command(name) if load else None
+        if module is None and (load or not _exists(name)):
             p = sub.add_parser(name, help=f"{help_text} [not available yet]", description=help_text)
             p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
             p.set_defaults(_run=_not_available(name))
+        elif module is None:
+            sub.add_parser(name, help=help_text)  # listed in --help; imported when selected
         else:
             p = sub.add_parser(
                 name,
@@ -95,7 +116,8 @@ def _not_available(name: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()
