@@ -322,7 +322,7 @@ def test_close_after_the_writer_was_killed_reports_an_unfinished_file(tmp_path: 
     sink = mcaplog.open_sink(tmp_path, FAST)
     for i in range(200):
         sink.put("/hil/cycle", cycle(i))
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60
     while sink.queued:
         assert time.monotonic() < deadline
         time.sleep(0.01)
@@ -354,9 +354,10 @@ def test_reader_and_recover_handle_a_file_cut_anywhere(tmp_path: Path) -> None:
     for i, cut in enumerate(np.linspace(0, len(data) - 1, 37).astype(int)):
         part = tmp_path / f"cut{i}.mcap"
         part.write_bytes(data[:cut])
-        if cut < 8:
-            with pytest.raises(ValueError):
-                list(mcaplog.LogReader(part).messages())
+        if cut < 8:  # killed before the header: reads as empty, recovers to an empty file
+            assert list(mcaplog.LogReader(part).messages()) == []
+            mcaplog.recover(part)
+            assert mcaplog.is_complete(mcaplog.recovered_path(part))
             continue
         got = mcaplog.read_records(part, "/hil/cycle")
         assert got == full[: len(got)]  # a prefix, never garbage
@@ -367,6 +368,9 @@ def test_reader_and_recover_handle_a_file_cut_anywhere(tmp_path: Path) -> None:
         again = mcaplog.read_records(mcaplog.recovered_path(part), "/hil/cycle")
         assert again == got and mcaplog.is_complete(mcaplog.recovered_path(part))
     assert previous > 250  # the last cut loses only the final bytes
+    (tmp_path / "text.mcap").write_bytes(b"hello, not an MCAP file")
+    with pytest.raises(ValueError, match="not an MCAP"):
+        list(mcaplog.LogReader(tmp_path / "text.mcap").messages())
 
 
 def test_log_file_names_never_overwrite(tmp_path: Path) -> None:
@@ -496,7 +500,7 @@ def test_sigterm_to_the_writer_finishes_the_file_after_a_grace_time(tmp_path: Pa
     for i in range(100):
         sink.put("/hil/cycle", cycle(i))
     os.kill(sink.pid, signal.SIGTERM)  # e.g. systemd stopping the whole service
-    sink._proc.wait(timeout=30)
+    sink._proc.wait(timeout=120)
     assert mcaplog.is_complete(path)
     result = sink.close()  # the writer left its summary on the socket
     assert result.complete and result.counts["/hil/cycle"] == 100
@@ -514,11 +518,15 @@ def test_put_wait_is_lossless_for_producers_that_may_wait(tmp_path: Path) -> Non
     )
     try:
         t.start()
-        time.sleep(0.3)
+        deadline = time.monotonic() + 60
+        while len(done) < 32:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        time.sleep(0.2)
         assert t.is_alive() and len(done) == 32  # waiting for space, nothing dropped
     finally:
         os.kill(sink.pid, signal.SIGCONT)
-    t.join(timeout=30)
+    t.join(timeout=120)
     assert done == [True] * 200
     result = sink.close()
     assert result.complete

@@ -141,7 +141,12 @@ def salvage(path: str | Path, report: SalvageReport | None = None) -> Iterator[o
         f.seek(0, os.SEEK_END)
         size = report.file_bytes = f.tell()
         f.seek(0)
-        if f.read(8) != MAGIC:
+        head = f.read(8)
+        if head != MAGIC:
+            if MAGIC.startswith(head):  # killed before its header was written: empty, not bad
+                report.torn_record = "magic"
+                report.good_bytes = 0
+                return
             raise ValueError(f"{path}: not an MCAP file (bad magic)")
         pos = report.good_bytes = 8
         while pos + 9 <= size:

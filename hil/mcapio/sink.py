@@ -151,7 +151,7 @@ class ProcessSink(Sink):
             "compression": cfg.compression,
             "flush_interval_s": cfg.flush_interval_s,
             "metadata": _str_values(metadata or {}),
-            "argv": " ".join(sys.argv),
+            "run_metadata": run_metadata(),
             "term_grace_s": term_grace_s,
         }
         env = dict(os.environ)

@@ -21,6 +21,8 @@ import socket
 import sys
 import time
 
+from hil.mcapio.filewriter import McapFile
+from hil.mcapio.pump import Pump
 from hil.mcapio.ring import Ring
 
 IDLE_S = 0.005  # sleep between empty polls of the ring
@@ -59,15 +61,9 @@ def main(argv: list[str]) -> int:
 
     ring = Ring(ring_fd, args["capacity"], args["max_records"])
     os.close(ring_fd)
-    # ready as soon as the ring is mapped: the slow part of start-up (mcap, numpy for the
-    # metadata, git) happens while the ring already buffers the producer's records
-    ctl.sendall(b'{"ready": true}\n')
-    from hil.mcapio.filewriter import McapFile
-    from hil.mcapio.meta import run_metadata
-    from hil.mcapio.pump import Pump
-
     stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
-    meta = {"hil": {**run_metadata(), "argv": args.get("argv", ""), "writer": "process"}}
+    # the run metadata (versions, host, git) was gathered by the producer: no numpy import here
+    meta = {"hil": {**args.get("run_metadata", {}), "writer": "process"}}
     if args.get("metadata"):
         meta["run"] = args["metadata"]
     mf = McapFile(
@@ -79,6 +75,7 @@ def main(argv: list[str]) -> int:
     pump = Pump(mf, lambda: ring.dropped)
     reason = "close"
     cpu0 = time.process_time()  # start-up (imports, metadata) is not the writer's load
+    ctl.sendall(b'{"ready": true}\n')  # header and metadata are on disk: a valid MCAP prefix
     while True:
         if term_at and time.monotonic() >= term_at[0]:
             reason = "sigterm"
