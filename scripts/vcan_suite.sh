@@ -38,9 +38,8 @@ fi
 
 bash scripts/install_vm.sh || { echo "vcan suite: VM tools could not be installed" >&2; [ "${HIL_ALLOW_NO_VCAN:-0}" = "1" ] && exit 0; exit 1; }
 KERNEL=$(ls /boot/vmlinuz-* | sort -V | tail -1)
-REPORTS="$ROOT/.vcan-reports"
-mkdir -p "$REPORTS"
-rm -f "$REPORTS/exit_status"
+mkdir -p "$ROOT/.vcan-reports"
+REPORTS=$(mktemp -d "$ROOT/.vcan-reports/run.XXXXXX")  # one per run: concurrent runs keep apart
 printf -v QARGS '%q ' "${ARGS[@]}"
 GUEST="modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 && cd $(printf %q "$ROOT") && \
 HIL_IN_VM=1 PYTHONDONTWRITEBYTECODE=1 $(printf %q "$PYTEST") -q -p no:cacheprovider $QARGS; \
@@ -50,6 +49,7 @@ PATH=/opt/vng/bin:$PATH timeout --signal=KILL "${HIL_VM_TIMEOUT_S:-1800}" \
     vng --disable-kvm -r "$KERNEL" --memory 3G --cpus 2 --rwdir "$REPORTS" -- "$GUEST" </dev/null
 rc=$?
 inner=$(cat "$REPORTS/exit_status" 2>/dev/null || echo "missing")
+rm -rf "$REPORTS"
 echo "vcan suite: VM exit $rc, pytest inside exit $inner, $(( $(date +%s) - START )) s (boot included)"
 if [ "$inner" = "missing" ] && [ $rc -eq 0 ]; then
     echo "vcan suite: pytest never reported inside the VM" >&2
