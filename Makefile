@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	bash scripts/demo.sh
+	$(VENV)/bin/hil sim
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
