@@ -46,8 +46,8 @@ HIL_IN_VM=1 PYTHONDONTWRITEBYTECODE=1 $(printf %q "$PYTEST") -q -p no:cacheprovi
 rc=\$?; echo \$rc > $(printf %q "$REPORTS")/exit_status; exit \$rc"
 echo "vcan suite: kernel $(uname -r) has no CAN; booting $KERNEL in a VM (software emulation)"
 PATH=/opt/vng/bin:$PATH timeout --signal=KILL "${HIL_VM_TIMEOUT_S:-1800}" \
-    vng --disable-kvm -r "$KERNEL" --memory 3G --cpus 2 --rwdir "$REPORTS" -- "$GUEST" </dev/null
-rc=$?
+    vng --disable-kvm -r "$KERNEL" --memory 3G --cpus 2 --rwdir "$REPORTS" -- "$GUEST" </dev/null 2>&1 | cat
+rc=${PIPESTATUS[0]}  # through a pipe: the VM's console reopens our stdout and would truncate a log file
 inner=$(cat "$REPORTS/exit_status" 2>/dev/null || echo "missing")
 rm -rf "$REPORTS"
 echo "vcan suite: VM exit $rc, pytest inside exit $inner, $(( $(date +%s) - START )) s (boot included)"
