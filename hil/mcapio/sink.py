@@ -295,7 +295,6 @@ class ThreadSink(Sink):
     """Writer in a thread of this process (simpler; its serialisation competes for the GIL)."""
 
     def __init__(self, path: Path, file_fd: int, cfg: LoggingConfig, metadata: dict | None) -> None:
-        from hil.mcapio.filewriter import McapFile
         from hil.mcapio.pump import Pump
 
         self.path = path
@@ -306,16 +305,7 @@ class ThreadSink(Sink):
         self._error = ""
         self._cpu_s = self._cpu0 = 0.0
         self._result: SinkResult | None = None
-        self._stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
-        meta = {"hil": {**run_metadata(), "writer": "thread"}}
-        if metadata:
-            meta["run"] = _str_values(metadata)
-        self._mf = McapFile(
-            self._stream,
-            compression=cfg.compression,
-            flush_interval_s=cfg.flush_interval_s,
-            metadata=meta,
-        )
+        self._stream, self._mf = _open_in_process(file_fd, cfg, metadata, "thread")
         self._pump = Pump(self._mf, lambda: self._dropped)
         self._thread = threading.Thread(target=self._run, name="hil-mcaplog", daemon=True)
         self._thread.start()
@@ -415,20 +405,10 @@ class InlineSink(Sink):
     """Serialise and write in the caller's thread: the benchmark's baseline, and offline tools."""
 
     def __init__(self, path: Path, file_fd: int, cfg: LoggingConfig, metadata: dict | None) -> None:
-        from hil.mcapio.filewriter import McapFile
         from hil.mcapio.pump import Pump
 
         self.path = path
-        self._stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
-        meta = {"hil": {**run_metadata(), "writer": "inline"}}
-        if metadata:
-            meta["run"] = _str_values(metadata)
-        self._mf = McapFile(
-            self._stream,
-            compression=cfg.compression,
-            flush_interval_s=cfg.flush_interval_s,
-            metadata=meta,
-        )
+        self._stream, self._mf = _open_in_process(file_fd, cfg, metadata, "inline")
         self._pump = Pump(self._mf, lambda: 0)
         self._result: SinkResult | None = None
 
@@ -598,3 +578,17 @@ def open_sink(
     path, fd = create_log_file(target, run_name)
     sink = cls(path, fd, logging_cfg, metadata)
     return sink if logging_cfg.frames else NoFramesSink(sink)
+
+
+def _open_in_process(file_fd: int, cfg: LoggingConfig, metadata: dict | None, writer: str):
+    """The buffered stream and MCAP file for a writer that runs in this process."""
+    from hil.mcapio.filewriter import McapFile
+
+    stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
+    meta = {"hil": {**run_metadata(), "writer": writer}}
+    if metadata:
+        meta["run"] = _str_values(metadata)
+    mf = McapFile(
+        stream, compression=cfg.compression, flush_interval_s=cfg.flush_interval_s, metadata=meta
+    )
+    return stream, mf
