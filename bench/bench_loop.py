@@ -4,7 +4,7 @@
    virtual bus, the emulator and the plant answering inside ``send``) with the MCAP sink
    (writer process) against a NullSink baseline, alternated run by run; the real-time factor
    is simulated seconds per wall second of the loop.
-2. Wake-up lateness of an absolute-deadline 1 kHz loop on CLOCK_MONOTONIC: hil.timing's
+2. Wake-up lateness of an absolute-deadline 1 kHz loop on CLOCK_MONOTONIC: hil.daemon.timing's
    sleep-then-spin against plain ``time.sleep`` to the same deadlines, alternated in rounds,
    with the daemon's timer slack (timing.realtime.timer_slack_ns) applied, and once more with
    plain sleep at the kernel's default 50 us slack.
@@ -20,9 +20,9 @@ import numpy as np
 
 from bench.harness import Comparison, Stats, report
 from hil.config import RealtimeConfig, load_config
-from hil.mcaplog import open_sink
-from hil.sim import run_sim
-from hil.timing import apply_realtime, sleep_until_ns, timer_slack_ns
+from hil.daemon.inprocess_rig import run_sim
+from hil.daemon.timing import apply_realtime, sleep_until_ns, timer_slack_ns
+from hil.mcapio import open_sink
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ("ma_hori_stable", "dulf_dc_motor")

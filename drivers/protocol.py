@@ -31,6 +31,8 @@ HEARTBEAT, DAEMON_HEARTBEAT, EMCY = "HEARTBEAT", "DAEMON_HEARTBEAT", "EMCY"
 #: what the rig receives and what the daemon receives
 RIG_RX = (SYNC, COMMAND, DAEMON_HEARTBEAT)
 DAEMON_RX = (ENCODER, HEARTBEAT, EMCY)
+#: SYNC.seq and COMMAND.seq wrap here (their 16-bit width in the DBC; checked at load)
+SEQ_MODULUS = 1 << 16
 
 
 def validate_address(node_id: int, id_base: int) -> None:
@@ -189,6 +191,20 @@ class Protocol:
         self.db.refresh()
         self.codecs: dict[str, FrameCodec] = {m.name: FrameCodec(m) for m in self.db.messages}
         self.ids: dict[str, int] = {name: c.frame_id for name, c in self.codecs.items()}
+        for name in (SYNC, COMMAND):
+            if self.modulus(name, "seq") != SEQ_MODULUS:
+                raise ValueError(
+                    f"{dbc_path}: {name}.seq is not {SEQ_MODULUS.bit_length() - 1} bits"
+                )
+
+    def modulus(self, message: str, signal: str) -> int:
+        """Where an unsigned counter signal wraps: 2**(its length in bits)."""
+        return 1 << self.db.get_message_by_name(message).get_signal_by_name(signal).length
+
+    def cycle_time_s(self, message: str) -> float:
+        """A periodic message's period, the DBC's ``GenMsgCycleTime`` (ms) in s."""
+        attr = self.db.get_message_by_name(message).dbc.attributes["GenMsgCycleTime"]
+        return attr.value / 1000.0
 
     @staticmethod
     def _node_addressed(message: cantools.database.Message) -> bool:

@@ -15,6 +15,7 @@ import sys
 import traceback
 
 from hil import __version__
+from hil.commands.common import EXIT_CONFIG, EXIT_NOT_AVAILABLE
 from hil.schema import ConfigError
 
 #: name -> one-line help used until the module exists
@@ -31,18 +32,6 @@ SUBCOMMANDS: dict[str, str] = {
     "dbc": "write the rig DBC for another node id or id base",
     "log": "MCAP log tools: info, recover",
 }
-
-EXIT_CONFIG = 2
-EXIT_NOT_AVAILABLE = 3
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """The python-can bus options (-i/-c/-b/--bus-kwargs), exactly as can.logger has them."""
-    import can.cli
-
-    can.cli.add_bus_arguments(
-        parser, group_title="bus (python-can; overrides the config's bus section)"
-    )
 
 
 def _load_command(name: str):

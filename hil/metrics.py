@@ -127,3 +127,25 @@ def step_metrics(
         iae=iae,
         itae=itae,
     )
+
+
+def step_summaries(t_s, speed, saturated, steps) -> list[dict]:
+    """:func:`step_metrics` per setpoint step of ``steps`` ((t0, value) pairs), as dicts.
+
+    ``t_s``, ``speed`` and ``saturated`` are per-cycle traces (any buffer numpy reads, e.g. a
+    run's ``array('d')``); a step with fewer than 3 samples is left out.
+    """
+    t = np.frombuffer(t_s, dtype=np.float64)
+    y = np.frombuffer(speed, dtype=np.float64)
+    n = min(t.size, y.size)
+    t, y = t[:n], y[:n]
+    sat = np.frombuffer(saturated, dtype=np.int8)[:n].astype(bool)
+    out = []
+    for i, (t0, value) in enumerate(steps):
+        t1 = steps[i + 1][0] if i + 1 < len(steps) else math.inf
+        keep = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
+        if keep.sum() < 3:
+            continue
+        m = step_metrics(t[keep], y[keep], float(value), t0=float(t0), saturated=sat[keep])
+        out.append({"t0_s": float(t0), **m.as_dict()})
+    return out

@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil.cli import EXIT_CONFIG
 from hil.commands import emulate
+from hil.commands.common import EXIT_CONFIG
 from hil.schema import ConfigError
 
 

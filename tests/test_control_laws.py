@@ -18,7 +18,7 @@ from hil.control.fopi import REALISATIONS, make_fopi
 from hil.control.integer import make_pi, make_pid
 from hil.control.limits import Limits
 from hil.control.pidk import make_pidk
-from hil.controllers import build_controller, switch_controller
+from hil.daemon.controller_builder import build_controller, switch_controller
 from hil.metrics import step_metrics
 
 T = 1e-3

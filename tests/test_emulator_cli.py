@@ -14,7 +14,7 @@ import pytest
 
 from drivers.protocol import DAEMON_RX, FrameDecoder, Protocol
 from hil.cli import main
-from hil.mcaplog import PLANT_STATE, LogReader
+from hil.mcapio import PLANT_STATE, LogReader
 
 CONFIG = "configs/ma_hori_stable.yaml"
 PROTO = Protocol()

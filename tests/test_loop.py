@@ -1,4 +1,4 @@
-"""hil/loop.py and hil/timing.py: the realtime cycle against the emulator's own serve loop.
+"""hil/daemon/loop.py and hil/daemon/timing.py: the realtime cycle against the emulator's own serve loop.
 
 The realtime tests run the loop on CLOCK_MONOTONIC at a 5 ms period against the real
 emulator process loop (``plant_emulator.emulator.serve``) in a thread, both on python-can's
@@ -18,10 +18,10 @@ import pytest
 from drivers.bus import RigBus
 from drivers.protocol import DAEMON_RX, RIG_RX, Protocol
 from hil.config import RealtimeConfig, SetpointConfig, config_to_dict, load_config, parse_config
-from hil.loop import ControlLoop, SetpointProfile, bus_load, check_bus_load, frame_bits
-from hil.mcapio.sink import Sink
-from hil.schema import ConfigError
-from hil.timing import (
+from hil.daemon.busload import bus_load, check_bus_load, frame_bits
+from hil.daemon.loop import ControlLoop
+from hil.daemon.setpoint import SetpointProfile
+from hil.daemon.timing import (
     JitterStats,
     MonotonicClock,
     SimulatedClock,
@@ -29,6 +29,8 @@ from hil.timing import (
     sleep_until_ns,
     timer_slack_ns,
 )
+from hil.mcapio.sink import Sink
+from hil.schema import ConfigError
 from plant_emulator.emulator import Emulator, EmulatorSettings, serve
 from plant_emulator.models import make_plant
 

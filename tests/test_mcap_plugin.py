@@ -8,9 +8,9 @@ from pathlib import Path
 import can
 import pytest
 
-from hil import mcaplog
-from hil.can_mcap import MCAPReader, MCAPWriter, frame_from_record, frame_record
+from hil import mcapio
 from hil.mcapio import schemas
+from hil.mcapio.can_plugin import MCAPReader, MCAPWriter, frame_from_record, frame_record
 
 
 def frames() -> list[can.Message]:
@@ -66,8 +66,8 @@ def same(a: can.Message, b: can.Message) -> bool:
 def test_entry_points_register_the_plugin_for_dot_mcap() -> None:
     writers = {ep.name: ep.value for ep in entry_points(group="can.io.message_writer")}
     readers = {ep.name: ep.value for ep in entry_points(group="can.io.message_reader")}
-    assert writers.get(".mcap") == "hil.can_mcap:MCAPWriter"
-    assert readers.get(".mcap") == "hil.can_mcap:MCAPReader"
+    assert writers.get(".mcap") == "hil.mcapio.can_plugin:MCAPWriter"
+    assert readers.get(".mcap") == "hil.mcapio.can_plugin:MCAPReader"
 
 
 def test_can_logger_and_log_reader_round_trip(tmp_path: Path) -> None:
@@ -85,7 +85,7 @@ def test_can_logger_and_log_reader_round_trip(tmp_path: Path) -> None:
         got = list(reader)
     assert len(got) == len(sent) and all(same(a, b) for a, b in zip(sent, got, strict=True))
     # the same /can/* schema the daemon writes, valid against it
-    log = mcaplog.LogReader(path)
+    log = mcapio.LogReader(path)
     assert log.complete
     chans = log.channels()
     assert chans["/can/rx"][0] == chans["/can/tx"][0] == "hil.CanFrame"
@@ -147,6 +147,6 @@ def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out
-    log = mcaplog.LogReader(path)
+    log = mcapio.LogReader(path)
     assert log.complete and list(log.messages()) == []
     assert "python-can plugin" in log.metadata()["hil"]["writer"]

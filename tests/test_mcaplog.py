@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
-from hil import mcaplog
+from hil import mcapio
 from hil.cli import main
 from hil.config import DEFAULT_CONFIG, LoggingConfig, load_config
 from hil.mcapio import schemas
@@ -80,8 +80,8 @@ def sample_records() -> dict[str, list[dict]]:
             }
         ],
         "/hil/config": [
-            mcaplog.config_record(cfg, 0),
-            mcaplog.config_record(cfg, 1, changed=["x"]),
+            mcapio.config_record(cfg, 0),
+            mcapio.config_record(cfg, 1, changed=["x"]),
         ],
         "/hil/events": [schemas.event("info", "started"), schemas.event("error", "fault", line=3)],
         "/hil/stats": [{"cycles": 1000, "lateness_p99_us": 80.5, "log_dropped": 0}],
@@ -132,7 +132,7 @@ def read_raw(path: Path) -> tuple[dict, dict[str, list[dict]], list]:
 @pytest.mark.parametrize("writer", ["process", "thread"])
 def test_round_trip_through_the_mcap_reader(tmp_path: Path, writer: str) -> None:
     records = sample_records()
-    with mcaplog.open_sink(
+    with mcapio.open_sink(
         tmp_path, FAST, run_name="rt", metadata={"rig": "bench 1"}, writer=writer
     ) as sink:
         for topic, recs in records.items():
@@ -152,7 +152,7 @@ def test_round_trip_through_the_mcap_reader(tmp_path: Path, writer: str) -> None
             assert schemas.validate(rec, stored) == [], (topic, rec)
     assert raw["/hil/events"][0]["level"] == 2 and raw["/hil/events"][1]["level"] == 4
     # values equal after decoding, NaN/inf included
-    got = mcaplog.LogReader(sink.path).by_topic()
+    got = mcapio.LogReader(sink.path).by_topic()
     for topic, recs in records.items():
         for want, have in zip(recs, got[topic], strict=True):
             assert equal(want, have), (topic, want, have)
@@ -168,27 +168,27 @@ def test_round_trip_through_the_mcap_reader(tmp_path: Path, writer: str) -> None
 
 def test_nan_is_written_as_null_plus_a_flag_and_round_trips(tmp_path: Path) -> None:
     rec = {"seq": 1, "speed_rad_s": math.nan, "x": [1.0, -math.inf], "nested": {"a": math.inf}}
-    with mcaplog.open_sink(tmp_path / "nan.mcap", FAST, writer="inline") as sink:
+    with mcapio.open_sink(tmp_path / "nan.mcap", FAST, writer="inline") as sink:
         sink.put("/hil/cycle", rec)
     _, raw, _ = read_raw(sink.path)
     (written,) = raw["/hil/cycle"]
     assert written["speed_rad_s"] is None and written["x"] == [1.0, None]
     assert written["nested"] == {"a": None}
     assert written["nonfinite"] == {"speed_rad_s": "nan", "x[1]": "-inf", "nested.a": "inf"}
-    (back,) = mcaplog.read_records(sink.path, "/hil/cycle")
+    (back,) = mcapio.read_records(sink.path, "/hil/cycle")
     assert math.isnan(back["speed_rad_s"]) and back["x"][1] == -math.inf
     assert back["nested"]["a"] == math.inf and "nonfinite" not in back
     assert schemas.validate(written, schemas.CYCLE) == []
 
 
 def test_numpy_values_and_unknown_topics_are_accepted(tmp_path: Path) -> None:
-    with mcaplog.open_sink(tmp_path, FAST) as sink:
+    with mcapio.open_sink(tmp_path, FAST) as sink:
         assert sink.put("/hil/cycle", {"seq": 3, "speed_rad_s": np.float64(2.5), "v": np.arange(3)})
         assert sink.put("/my/new/topic", {"anything": 1})
-    got = mcaplog.LogReader(sink.path).by_topic()
+    got = mcapio.LogReader(sink.path).by_topic()
     assert got["/hil/cycle"] == [{"seq": 3, "speed_rad_s": 2.5, "v": [0, 1, 2]}]
     assert got["/my/new/topic"] == [{"anything": 1}]
-    assert mcaplog.LogReader(sink.path).channels()["/my/new/topic"][0] == "hil.Record"
+    assert mcapio.LogReader(sink.path).channels()["/my/new/topic"][0] == "hil.Record"
 
 
 def _stopped(pid: int) -> bool:
@@ -197,7 +197,7 @@ def _stopped(pid: int) -> bool:
 
 def test_full_queue_drops_and_counts_and_never_blocks(tmp_path: Path) -> None:
     cfg = LoggingConfig(queue_size=64, flush_interval_s=0.1)
-    sink = mcaplog.open_sink(tmp_path, cfg)
+    sink = mcapio.open_sink(tmp_path, cfg)
     os.kill(sink.pid, signal.SIGSTOP)  # a stalled writer
     try:
         deadline = time.monotonic() + 10
@@ -217,7 +217,7 @@ def test_full_queue_drops_and_counts_and_never_blocks(tmp_path: Path) -> None:
         os.kill(sink.pid, signal.SIGCONT)
     result = sink.close()
     assert result.complete and result.dropped == 936
-    got = mcaplog.LogReader(sink.path).by_topic()
+    got = mcapio.LogReader(sink.path).by_topic()
     assert [r["seq"] for r in got["/hil/cycle"]] == list(range(64))
     drops = [e for e in got["/hil/events"] if "dropped" in e["message"]]
     assert drops and "936" in drops[-1]["message"] and drops[-1]["level"] == 3
@@ -229,7 +229,7 @@ PRODUCER = textwrap.dedent(
     """
     import sys, time
     from hil.config import LoggingConfig
-    from hil.mcaplog import open_sink
+    from hil.mcapio import open_sink
     sink = open_sink(sys.argv[1], LoggingConfig(flush_interval_s=float(sys.argv[2])))
     print(sink.path, sink.pid, flush=True)
     seq = 0
@@ -280,12 +280,12 @@ def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(
     while not _gone(writer_pid):
         assert time.monotonic() < deadline
         time.sleep(0.01)
-    assert not mcaplog.is_complete(path)
+    assert not mcapio.is_complete(path)
     with pytest.raises(Exception), open(path, "rb") as f:  # noqa: B017 - unreadable as it is
         list(make_reader(f).iter_messages())
     r = _hil(capsys, "log", "recover", str(path))
     assert r.returncode == 0, r.stderr
-    out = mcaplog.recovered_path(path)
+    out = mcapio.recovered_path(path)
     assert out.exists() and "unfinished" in r.stdout and "lost" in r.stdout
     chans, raw, meta = read_raw(out)  # a valid, finished MCAP
     seqs = [rec["seq"] for rec in raw["/hil/cycle"]]
@@ -297,8 +297,8 @@ def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(
     assert lost_s <= 0.5, f"lost {lost_s:.3f} s of records with a {flush_s} s flush interval"
     assert "hil.recovered" in {m.name for m in meta}
     # the project's reader opens the killed file itself through the same path
-    assert [r["seq"] for r in mcaplog.read_records(path, "/hil/cycle")] == seqs
-    plant_like = mcaplog.LogReader(path).by_seq("/hil/cycle")
+    assert [r["seq"] for r in mcapio.read_records(path, "/hil/cycle")] == seqs
+    plant_like = mcapio.LogReader(path).by_seq("/hil/cycle")
     assert list(plant_like) == seqs and plant_like[seqs[-1]]["speed_rad_s"] == seqs[-1] * 0.1
 
 
@@ -310,7 +310,7 @@ def test_writer_finishes_the_file_when_the_producer_is_killed(tmp_path: Path) ->
     while not _gone(writer_pid):
         assert time.monotonic() < deadline, "writer did not finish after its producer died"
         time.sleep(0.02)
-    assert mcaplog.is_complete(path)
+    assert mcapio.is_complete(path)
     chans, raw, meta = read_raw(path)
     seqs = [rec["seq"] for rec in raw["/hil/cycle"]]
     assert seqs == list(range(len(seqs))) and len(seqs) >= 1000
@@ -319,7 +319,7 @@ def test_writer_finishes_the_file_when_the_producer_is_killed(tmp_path: Path) ->
 
 
 def test_close_after_the_writer_was_killed_reports_an_unfinished_file(tmp_path: Path) -> None:
-    sink = mcaplog.open_sink(tmp_path, FAST)
+    sink = mcapio.open_sink(tmp_path, FAST)
     for i in range(200):
         sink.put("/hil/cycle", cycle(i))
     deadline = time.monotonic() + 60
@@ -330,7 +330,7 @@ def test_close_after_the_writer_was_killed_reports_an_unfinished_file(tmp_path: 
     os.kill(sink.pid, signal.SIGKILL)
     result = sink.close()
     assert not result.complete and result.error
-    assert [r["seq"] for r in mcaplog.read_records(sink.path, "/hil/cycle")] == list(range(200))
+    assert [r["seq"] for r in mcapio.read_records(sink.path, "/hil/cycle")] == list(range(200))
 
 
 def _small_log(tmp_path: Path) -> Path:
@@ -348,53 +348,53 @@ def _small_log(tmp_path: Path) -> Path:
 def test_reader_and_recover_handle_a_file_cut_anywhere(tmp_path: Path) -> None:
     path = _small_log(tmp_path)
     data = path.read_bytes()
-    full = mcaplog.read_records(path, "/hil/cycle")
+    full = mcapio.read_records(path, "/hil/cycle")
     assert len(full) == 300
     previous = -1
     for i, cut in enumerate(np.linspace(0, len(data) - 1, 37).astype(int)):
         part = tmp_path / f"cut{i}.mcap"
         part.write_bytes(data[:cut])
         if cut < 8:  # killed before the header: reads as empty, recovers to an empty file
-            assert list(mcaplog.LogReader(part).messages()) == []
-            mcaplog.recover(part)
-            assert mcaplog.is_complete(mcaplog.recovered_path(part))
+            assert list(mcapio.LogReader(part).messages()) == []
+            mcapio.recover(part)
+            assert mcapio.is_complete(mcapio.recovered_path(part))
             continue
-        got = mcaplog.read_records(part, "/hil/cycle")
+        got = mcapio.read_records(part, "/hil/cycle")
         assert got == full[: len(got)]  # a prefix, never garbage
         assert len(got) >= previous
         previous = len(got)
-        report = mcaplog.recover(part)
+        report = mcapio.recover(part)
         assert not report.complete and report.lost_bytes >= 0
-        again = mcaplog.read_records(mcaplog.recovered_path(part), "/hil/cycle")
-        assert again == got and mcaplog.is_complete(mcaplog.recovered_path(part))
+        again = mcapio.read_records(mcapio.recovered_path(part), "/hil/cycle")
+        assert again == got and mcapio.is_complete(mcapio.recovered_path(part))
     assert previous > 250  # the last cut loses only the final bytes
     (tmp_path / "text.mcap").write_bytes(b"hello, not an MCAP file")
     with pytest.raises(ValueError, match="not an MCAP"):
-        list(mcaplog.LogReader(tmp_path / "text.mcap").messages())
+        list(mcapio.LogReader(tmp_path / "text.mcap").messages())
 
 
 def test_log_file_names_never_overwrite(tmp_path: Path) -> None:
-    a = mcaplog.open_sink(tmp_path, FAST, run_name="same", writer="inline")
-    b = mcaplog.open_sink(tmp_path, FAST, run_name="same", writer="inline")
+    a = mcapio.open_sink(tmp_path, FAST, run_name="same", writer="inline")
+    b = mcapio.open_sink(tmp_path, FAST, run_name="same", writer="inline")
     a.close()
     b.close()
     assert a.path != b.path and a.path.exists() and b.path.exists()
     with pytest.raises(ConfigError, match="never overwritten"):
-        mcaplog.open_sink(a.path, FAST)
-    assert mcaplog.LogReader(a.path).complete
+        mcapio.open_sink(a.path, FAST)
+    assert mcapio.LogReader(a.path).complete
 
 
 def test_free_disk_check_refuses_a_run_that_cannot_fit(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="MB free"):
-        mcaplog.open_sink(tmp_path / "d", FAST, duration_s=1e12)
+        mcapio.open_sink(tmp_path / "d", FAST, duration_s=1e12)
     assert not (tmp_path / "d").exists() or not any((tmp_path / "d").iterdir())
-    need = mcaplog.check_free_space(tmp_path, 60.0)  # fits even a VM's small /tmp
-    assert need == mcaplog.expected_log_bytes(60.0)
-    assert mcaplog.expected_log_bytes(10, frames=False) < mcaplog.expected_log_bytes(10)
+    need = mcapio.check_free_space(tmp_path, 60.0)  # fits even a VM's small /tmp
+    assert need == mcapio.expected_log_bytes(60.0)
+    assert mcapio.expected_log_bytes(10, frames=False) < mcapio.expected_log_bytes(10)
 
 
 def test_disabled_logging_writes_nothing(tmp_path: Path) -> None:
-    sink = mcaplog.open_sink(tmp_path, LoggingConfig(enabled=False))
+    sink = mcapio.open_sink(tmp_path, LoggingConfig(enabled=False))
     assert sink.put("/hil/cycle", cycle(0)) and sink.path is None
     sink.close()
     assert list(tmp_path.iterdir()) == []
@@ -419,7 +419,7 @@ def _hil(capsys: pytest.CaptureFixture, *args: str) -> subprocess.CompletedProce
 
 
 def test_hil_log_info_reports_channels_counts_and_gaps(tmp_path: Path, capsys) -> None:
-    with mcaplog.open_sink(tmp_path / "g.mcap", FAST, writer="inline") as sink:
+    with mcapio.open_sink(tmp_path / "g.mcap", FAST, writer="inline") as sink:
         for i in [*range(100), *range(105, 200)]:
             sink.put("/hil/cycle", cycle(i), log_time_ns=1_000_000 * i)
         sink.put("/hil/events", schemas.event("info", "x"), log_time_ns=0)
@@ -453,7 +453,7 @@ def test_hil_log_recover_refuses_to_overwrite(tmp_path: Path, capsys) -> None:
 
 
 def test_a_forked_child_does_not_write_into_the_parents_ring(tmp_path: Path) -> None:
-    sink = mcaplog.open_sink(tmp_path, FAST)
+    sink = mcapio.open_sink(tmp_path, FAST)
     sink.put("/hil/cycle", cycle(0))
     pid = os.fork()
     if pid == 0:  # the child: its puts are refused, its exit must not end the parent's log
@@ -463,7 +463,7 @@ def test_a_forked_child_does_not_write_into_the_parents_ring(tmp_path: Path) -> 
     assert os.waitstatus_to_exitcode(status) == 0
     assert sink.put("/hil/cycle", cycle(1))
     assert sink.close().complete
-    assert [r["seq"] for r in mcaplog.read_records(sink.path, "/hil/cycle")] == [0, 1]
+    assert [r["seq"] for r in mcapio.read_records(sink.path, "/hil/cycle")] == [0, 1]
 
 
 class Odd:
@@ -474,11 +474,11 @@ class Odd:
 
 
 def test_odd_values_never_kill_the_writer(tmp_path: Path) -> None:
-    with mcaplog.open_sink(tmp_path, FAST) as sink:
+    with mcapio.open_sink(tmp_path, FAST) as sink:
         assert sink.put("/hil/cycle", {"seq": 1, "obj": Odd(), "b": b"\x01\x02"})
         assert sink.put("/hil/cycle", {"seq": 2, "big": 1 << 80})
         assert not sink.put("/hil/cycle", {"seq": 3, "fn": lambda: 0})  # unpicklable: refused
-    assert mcaplog.read_records(sink.path, "/hil/cycle") == [
+    assert mcapio.read_records(sink.path, "/hil/cycle") == [
         {"seq": 1, "obj": "<odd>", "b": [1, 2]},
         {"seq": 2, "big": 1 << 80},
     ]
@@ -487,11 +487,11 @@ def test_odd_values_never_kill_the_writer(tmp_path: Path) -> None:
 
 def test_frames_false_keeps_can_frames_out_of_the_log(tmp_path: Path) -> None:
     cfg = LoggingConfig(frames=False, flush_interval_s=0.1)
-    with mcaplog.open_sink(tmp_path, cfg) as sink:
+    with mcapio.open_sink(tmp_path, cfg) as sink:
         assert sink.put("/can/rx", sample_records()["/can/rx"][0])
         assert sink.put("/hil/cycle", cycle(0))
         assert sink.pid > 0 and sink.dropped == 0
-    assert set(mcaplog.LogReader(sink.path).by_topic()) == {"/hil/cycle"}
+    assert set(mcapio.LogReader(sink.path).by_topic()) == {"/hil/cycle"}
 
 
 def test_sigterm_to_the_writer_finishes_the_file_after_a_grace_time(tmp_path: Path) -> None:
@@ -501,16 +501,16 @@ def test_sigterm_to_the_writer_finishes_the_file_after_a_grace_time(tmp_path: Pa
         sink.put("/hil/cycle", cycle(i))
     os.kill(sink.pid, signal.SIGTERM)  # e.g. systemd stopping the whole service
     sink._proc.wait(timeout=120)
-    assert mcaplog.is_complete(path)
+    assert mcapio.is_complete(path)
     result = sink.close()  # the writer left its summary on the socket
     assert result.complete and result.counts["/hil/cycle"] == 100
-    close = mcaplog.LogReader(path).metadata()["hil.log_close"]
+    close = mcapio.LogReader(path).metadata()["hil.log_close"]
     assert close["close_reason"] == "sigterm"
 
 
 def test_put_wait_is_lossless_for_producers_that_may_wait(tmp_path: Path) -> None:
     cfg = LoggingConfig(queue_size=32, flush_interval_s=0.1)
-    sink = mcaplog.open_sink(tmp_path, cfg)
+    sink = mcapio.open_sink(tmp_path, cfg)
     os.kill(sink.pid, signal.SIGSTOP)
     done: list[bool] = []
     t = threading.Thread(
@@ -530,5 +530,5 @@ def test_put_wait_is_lossless_for_producers_that_may_wait(tmp_path: Path) -> Non
     assert done == [True] * 200
     result = sink.close()
     assert result.complete
-    seqs = [r["seq"] for r in mcaplog.read_records(sink.path, "/hil/cycle")]
+    seqs = [r["seq"] for r in mcapio.read_records(sink.path, "/hil/cycle")]
     assert seqs == list(range(200))

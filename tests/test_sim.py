@@ -22,8 +22,8 @@ from scipy import signal as sps
 from hil.cli import main
 from hil.config import config_to_dict, load_config, parse_config
 from hil.control.approx import crone1
-from hil.mcaplog import LogReader, is_complete, schema_for, validate
-from hil.sim import run_sim
+from hil.daemon.inprocess_rig import run_sim
+from hil.mcapio import LogReader, is_complete, schema_for, validate
 
 ROOT = Path(__file__).resolve().parent.parent
 STABLE = ROOT / "configs" / "ma_hori_stable.yaml"
@@ -180,7 +180,7 @@ def _drop_encoders(seqs):
 def test_missing_encoder_repeats_marks_and_faults_after_the_limit(tmp_path):
     """Lost ENCODERs: measurement repeated, cycle marked, COMMAND still sent; more than
     timing.max_missed_cycles in a row: mode 0 and FAULT."""
-    from hil.mcaplog import open_sink
+    from hil.mcapio import open_sink
 
     limit = 5
     cfg = _cfg(STABLE, timing__max_missed_cycles=limit)
@@ -239,9 +239,9 @@ def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
     """The emulator trips its watchdog (latched fault) before the loop starts; the loop
     sends fault_reset 0 then 1, sees the fault clear, then enables and runs."""
     from drivers.protocol import Protocol
-    from hil.loop import ControlLoop
-    from hil.sim import InProcessRig
-    from hil.timing import SimulatedClock
+    from hil.daemon.inprocess_rig import InProcessRig
+    from hil.daemon.loop import ControlLoop
+    from hil.daemon.timing import SimulatedClock
 
     cfg = load_config(STABLE)
     clock = SimulatedClock()

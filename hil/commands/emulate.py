@@ -13,7 +13,7 @@ from pathlib import Path
 
 from drivers.bus import BusLost, BusOpenError, RigBus, bus_kwargs_from, open_bus
 from drivers.protocol import RIG_RX
-from hil.cli import add_bus_arguments
+from hil.commands.common import add_bus_arguments
 from hil.config import load_config
 from hil.schema import ConfigError
 from plant_emulator.emulator import Emulator, EmulatorSettings, serve
@@ -101,7 +101,7 @@ def _state_sink(args: argparse.Namespace, cfg, settings: EmulatorSettings):
     """The plant-state MCAP sink and the on_state hook that feeds it (None when disabled)."""
     if args.no_state_log or not cfg.logging.enabled:
         return None, None
-    from hil.mcaplog import open_sink
+    from hil.mcapio import open_sink
 
     sink = open_sink(
         args.state_log,

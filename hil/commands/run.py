@@ -8,10 +8,10 @@ import sys
 import time
 from pathlib import Path
 
-from hil.cli import add_bus_arguments
-from hil.commands.sim import (
+from hil.commands.common import (
     Progress,
     Stopper,
+    add_bus_arguments,
     add_common_arguments,
     checked_duration,
     finite,
@@ -51,16 +51,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from drivers.bus import BusLost, BusOpenError, RigBus, bus_kwargs_from, open_bus
     from drivers.protocol import DAEMON_RX, Protocol
-    from hil.loop import ControlLoop, bus_load, check_bus_load
-    from hil.mcaplog import CONFIG, config_record
-    from hil.timing import MonotonicClock, SimulatedClock, apply_realtime
+    from hil.daemon.busload import checked_bus_load
+    from hil.daemon.loop import ControlLoop
+    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
+    from hil.mcapio import CONFIG, config_record
 
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
     duration = checked_duration(cfg, args.duration)
     bitrate = getattr(args, "bitrate", None) or cfg.bus.bitrate
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
-    check_bus_load(bus_load(proto, cfg.timing.period_s, bitrate), cfg.bus.max_bus_load)
+    checked_bus_load(cfg, proto, bitrate)
     kwargs = bus_kwargs_from(
         interface=cfg.bus.interface,
         channel=cfg.bus.channel,
@@ -90,25 +91,25 @@ def run(args: argparse.Namespace) -> int:
         )
         spin_ns = round(cfg.timing.realtime.spin_us * 1e3)
         clock = SimulatedClock() if args.lockstep else MonotonicClock(spin_ns)
-        loop = ControlLoop(
-            cfg,
-            bus,
-            clock,
-            sink=sink,
-            duration_s=duration,
-            on_progress=progress,
-            protocol=proto,
-            bitrate=bitrate,
-        )
-        if not args.lockstep:
-            rep = apply_realtime(cfg.timing.realtime)
-            for what in rep.applied:
-                loop.event("info", f"realtime: {what}")
-            for what in rep.warnings:
-                loop.event("warning", f"realtime: {what}")
-        loop.event("info", f"bus: {raw_bus.channel_info}")
         with Stopper() as stop:
-            loop.should_stop = stop
+            loop = ControlLoop(
+                cfg,
+                bus,
+                clock,
+                sink=sink,
+                duration_s=duration,
+                should_stop=stop,
+                on_progress=progress,
+                protocol=proto,
+                bitrate=bitrate,
+            )
+            if not args.lockstep:
+                rep = apply_realtime(cfg.timing.realtime)
+                for what in rep.applied:
+                    loop.event("info", f"realtime: {what}")
+                for what in rep.warnings:
+                    loop.event("warning", f"realtime: {what}")
+            loop.event("info", f"bus: {raw_bus.channel_info}")
             try:
                 result = loop.run()
             except BusLost as exc:

@@ -9,11 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from hil.mcapio.reader import LogReader
+from hil.mcapio.topics import CONFIG, EVENTS, SEQ_TOPICS
 
-#: Topics with a seq field: a jump in seq is a skipped deadline (DESIGN.md "Missed or late data").
-SEQ_TOPICS = ("/hil/cycle", "/plant/state")
-#: Sporadic topics: no time-gap analysis.
-SPORADIC_TOPICS = ("/hil/events", "/hil/config")
+#: Sporadic topics: no time-gap analysis (a jump in a SEQ_TOPICS seq is a skipped deadline).
+SPORADIC_TOPICS = (EVENTS, CONFIG)
 #: A time gap is an interval longer than this many median intervals (and > MIN_GAP_S).
 GAP_FACTOR = 5.0
 MIN_GAP_S = 0.002

@@ -13,9 +13,9 @@ from collections.abc import Callable
 
 from hil.mcapio import schemas
 from hil.mcapio.filewriter import McapFile
+from hil.mcapio.topics import EVENTS
 
-EVENTS_TOPIC = "/hil/events"
-EVENT_NAME = "hil.mcaplog"
+EVENT_NAME = "hil.mcapio"
 
 
 class Pump:
@@ -37,7 +37,7 @@ class Pump:
             self.bad_records += 1
             t = time.time_ns()
             self.mf.write(
-                EVENTS_TOPIC,
+                EVENTS,
                 schemas.event(
                     "error",
                     f"log record not written: {type(exc).__name__}: {exc}",
@@ -62,7 +62,7 @@ class Pump:
         self._last_report = now
         t = time.time_ns()
         self.mf.write(
-            EVENTS_TOPIC,
+            EVENTS,
             schemas.event(
                 "warning",
                 f"log queue full: dropped {new} records ({total} in total); "

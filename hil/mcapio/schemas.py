@@ -13,6 +13,8 @@ import json
 import math
 from typing import Any
 
+from hil.mcapio import topics
+
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 
@@ -198,13 +200,13 @@ GENERIC = {"title": "hil.Record", "type": "object", "properties": {"nonfinite": 
 
 #: topic -> JSON Schema
 TOPIC_SCHEMAS: dict[str, dict] = {
-    "/hil/cycle": CYCLE,
-    "/can/rx": CAN_FRAME,
-    "/can/tx": CAN_FRAME,
-    "/hil/config": CONFIG,
-    "/hil/events": FOXGLOVE_LOG,
-    "/hil/stats": STATS,
-    "/plant/state": PLANT_STATE,
+    topics.CYCLE: CYCLE,
+    topics.CAN_RX: CAN_FRAME,
+    topics.CAN_TX: CAN_FRAME,
+    topics.CONFIG: CONFIG,
+    topics.EVENTS: FOXGLOVE_LOG,
+    topics.STATS: STATS,
+    topics.PLANT_STATE: PLANT_STATE,
 }
 
 

@@ -34,11 +34,12 @@ from typing import TYPE_CHECKING, Any
 from hil.mcapio import schemas
 from hil.mcapio.meta import PROJECT_DIR, run_metadata
 from hil.mcapio.ring import Ring, create_memfd
+from hil.mcapio.topics import EVENTS, FRAME_TOPICS
 
 if TYPE_CHECKING:
     from hil.config import LoggingConfig
 
-log = logging.getLogger("hil.mcaplog")
+log = logging.getLogger("hil.mcapio")
 
 #: Ring bytes per queued record (a pickled 25-field cycle record is ~0.53 kB, a frame ~0.25 kB).
 RING_BYTES_PER_RECORD = 640
@@ -73,6 +74,8 @@ class Sink:
     """Base: the contract every sink keeps."""
 
     path: Path | None = None
+    #: False when ``logging.frames`` is off: producers skip building /can/* records
+    logs_frames: bool = True
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         """Queue ``record`` for ``topic``; ``log_time_ns`` defaults to now (epoch ns)."""
@@ -103,7 +106,7 @@ class Sink:
     def event(self, level: str | int, message: str, *, name: str = "hil", **kw: Any) -> bool:
         """Queue a /hil/events record (foxglove.Log shape)."""
         t = time.time_ns()
-        return self.put("/hil/events", schemas.event(level, message, name=name, time_ns=t, **kw), t)
+        return self.put(EVENTS, schemas.event(level, message, name=name, time_ns=t, **kw), t)
 
     def __enter__(self) -> Sink:
         return self
@@ -114,6 +117,8 @@ class Sink:
 
 class NullSink(Sink):
     """Logging disabled: accepts and discards everything."""
+
+    logs_frames = False
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         return True
@@ -438,11 +443,12 @@ class InlineSink(Sink):
 
 
 SINKS = {"process": ProcessSink, "thread": ThreadSink, "inline": InlineSink}
-FRAME_TOPICS = frozenset({"/can/rx", "/can/tx"})
 
 
 class NoFramesSink(Sink):
     """``logging.frames: false``: /can/rx and /can/tx records are accepted and not logged."""
+
+    logs_frames = False
 
     def __init__(self, inner: Sink) -> None:
         self._inner = inner

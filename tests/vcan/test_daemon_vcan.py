@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from drivers.protocol import COMMAND, HEARTBEAT, FrameDecoder, Protocol
-from hil.mcaplog import LogReader, is_complete
+from hil.mcapio import LogReader, is_complete
 
 pytestmark = pytest.mark.vcan
 

@@ -1,4 +1,4 @@
-"""``hil sim``'s wiring: the daemon loop and the emulator in one process, lockstep.
+"""``hil sim``'s rig: the emulator in the daemon's process, lockstep, and the run that uses it.
 
 Both sides sit on python-can's ``virtual`` interface (one private channel per run), each
 with its own bus object, so every frame is a real ``can.Message`` through python-can. The
@@ -23,14 +23,17 @@ import can
 
 from drivers.bus import RigBus
 from drivers.protocol import DAEMON_RX, Protocol
-from hil.loop import COMMAND_MODES, ControlLoop, LoopResult
+from hil.daemon.busload import checked_bus_load
+from hil.daemon.cycle import CommandMode
+from hil.daemon.loop import ControlLoop
+from hil.daemon.result import LoopResult
+from hil.daemon.rig import MODE_NAMES
+from hil.daemon.timing import SimulatedClock
 from hil.mcapio.sink import NullSink, Sink
+from hil.mcapio.topics import PLANT_STATE
 from hil.schema import ConfigError
-from hil.timing import SimulatedClock
 from plant_emulator.emulator import Emulator, EmulatorSettings
 from plant_emulator.models import make_plant
-
-PLANT_STATE = "/plant/state"
 
 
 def check_sim_config(cfg) -> EmulatorSettings:
@@ -39,7 +42,7 @@ def check_sim_config(cfg) -> EmulatorSettings:
         settings = EmulatorSettings.from_config(cfg, plant_clock="lockstep")
     except ValueError as exc:
         raise ConfigError("timing.computation_delay_s", cfg.command_delay_s, str(exc)) from None
-    want = COMMAND_MODES[cfg.limits.command_mode]
+    want = MODE_NAMES[CommandMode.from_config(cfg.limits.command_mode)]
     if want != settings.command_mode:
         raise ConfigError(
             "limits.command_mode",
@@ -143,22 +146,22 @@ def run_sim(
         true_speed.append(rec.get("motor_speed_rad_s", float("nan")))
         sink.put_wait(PLANT_STATE, rec, round(rec["plant_time_s"] * 1e9), 1.0)
 
-    loop = ControlLoop(  # checks the bus load before the rig exists
-        cfg,
-        None,
-        clock,
-        sink=sink,
-        duration_s=duration_s,
-        should_stop=should_stop,
-        on_progress=on_progress,
-        protocol=proto,
-        answers_synchronously=True,
-    )
+    checked_bus_load(cfg, proto)  # before the rig exists
     rig = InProcessRig(
         cfg, clock, settings=settings, on_state=on_state, tamper=tamper, seed=seed, protocol=proto
     )
-    loop.bus = rig
     try:
+        loop = ControlLoop(
+            cfg,
+            rig,
+            clock,
+            sink=sink,
+            duration_s=duration_s,
+            should_stop=should_stop,
+            on_progress=on_progress,
+            protocol=proto,
+            answers_synchronously=True,
+        )
         result = loop.run()
     finally:
         rig.shutdown()

@@ -25,9 +25,8 @@ import can
 from can.io.generic import MessageReader, SizedMessageWriter
 
 from hil.mcapio.filewriter import McapFile
-
-RX_TOPIC = "/can/rx"
-TX_TOPIC = "/can/tx"
+from hil.mcapio.topics import CAN_RX as RX_TOPIC
+from hil.mcapio.topics import CAN_TX as TX_TOPIC
 
 
 def frame_record(msg: can.Message, direction: str | None = None) -> dict:
@@ -91,7 +90,9 @@ class MCAPWriter(SizedMessageWriter):
         else:
             self.file = file
             self._own = False
-        meta = {"hil": {"writer": "python-can plugin hil.can_mcap.MCAPWriter", **_versions()}}
+        meta = {
+            "hil": {"writer": "python-can plugin hil.mcapio.can_plugin.MCAPWriter", **_versions()}
+        }
         self._mf = McapFile(
             self.file,
             compression=compression,

@@ -1,0 +1,352 @@
+"""The daemon's control loop: it owns time, the rig layer's I/O and the hand-off to the log.
+
+Per cycle n (deadline index)::
+
+    wake at t0 + n*T  ->  read: drain, SYNC(n), wait for the measurement
+    ->  update: the supervisor (hil.daemon.cycle) turns it into a command
+    ->  write: COMMAND(n)  ->  cycle record to the sink (non-blocking)
+
+as ros2_control's read -> update -> write: the loop knows neither the control law nor the
+wire. :class:`ControlLoop` takes a clock (:class:`~hil.daemon.timing.MonotonicClock` for
+``hil run``, :class:`~hil.daemon.timing.SimulatedClock` for lockstep) and a bus with
+``send(msg)`` and ``recv(timeout)`` (a :class:`~drivers.bus.RigBus`, or the in-process rig
+of ``hil sim``), which its rig profile (default :class:`~hil.daemon.rig.HilRigLink`) speaks.
+
+Timing rules (the supervisor keeps the others; docs/design.md, "One control cycle"):
+
+- The measurement is awaited for ``timing.encoder_timeout_s`` after SYNC(n) (realtime); in
+  lockstep without a plant-time bound, but a wall-clock wait beyond
+  ``timing.lockstep_abort_s`` is a fault. A late measurement of an earlier cycle is counted
+  (``stale_encoder``) and dropped.
+- An overrun skips the deadlines already passed (no catch-up burst): SYNC's seq jumps, the
+  skipped cycles are counted and logged (``skipped_cycles``) and handed to the supervisor.
+- ANY stop (end of duration, SIGINT/SIGTERM through ``should_stop``, FAULT, an exception)
+  sends a mode-0 COMMAND for the last SYNC as the last COMMAND; the caller closes the log.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import can
+
+from drivers.protocol import Protocol
+from hil.daemon.busload import checked_bus_load
+from hil.daemon.cycle import OFF, CommandMode, CycleStep, Measurement, State, Supervisor
+from hil.daemon.result import LoopResult
+from hil.daemon.rig import HilRigLink, RigLink
+from hil.daemon.setpoint import SetpointProfile
+from hil.daemon.timing import JitterStats
+from hil.mcapio import schemas
+from hil.mcapio.can_plugin import frame_record
+from hil.mcapio.sink import NullSink, Sink
+from hil.mcapio.topics import CAN_RX, CAN_TX, CYCLE, EVENTS, STATS
+
+#: ``(bus, protocol, on_event=, on_frame=) -> RigLink``: the rig profile
+RigProfile = Callable[..., RigLink]
+
+
+class _Abort(Exception):
+    """Lockstep wall-clock abort: the rig did not answer at all."""
+
+
+class ControlLoop:
+    """The cycle of one run; :meth:`run` returns a :class:`LoopResult`. See the module doc."""
+
+    def __init__(
+        self,
+        cfg,
+        bus,
+        clock,
+        *,
+        sink: Sink | None = None,
+        duration_s: float | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        on_progress: Callable[[int, int], object] | None = None,
+        protocol: Protocol | None = None,
+        bitrate: int | None = None,
+        answers_synchronously: bool = False,
+        rig_profile: RigProfile = HilRigLink,
+    ):
+        self.cfg = cfg
+        self.clock = clock
+        self.lockstep = bool(clock.lockstep)
+        #: the bus's answers are already queued when send() returns (hil sim's in-process rig)
+        self.synchronous = answers_synchronously
+        self.sink = sink or NullSink()
+        if self.lockstep and hasattr(self.sink, "put_wait"):  # no deadlines: lose nothing
+            self._put = lambda topic, rec, t=None: self.sink.put_wait(topic, rec, t, 1.0)
+        else:
+            self._put = self.sink.put
+        self.should_stop = should_stop or (lambda: False)
+        self.on_progress = on_progress
+        self.period_s = cfg.timing.period_s
+        self.period_ns = round(cfg.timing.period_s * 1e9)
+        self.duration_s = cfg.duration_s if duration_s is None else duration_s
+        self.n_end = max(1, round(self.duration_s / cfg.timing.period_s))
+        proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
+        self.load = checked_bus_load(cfg, proto, bitrate)
+        self.result = LoopResult(bus_load=self.load)
+        self.supervisor = Supervisor.from_config(cfg)
+        self.setpoint = SetpointProfile(cfg.setpoint, cfg.timing.period_s)
+        on_frame = self._log_frame if getattr(self.sink, "logs_frames", True) else None
+        self.rig = rig_profile(bus, proto, on_event=self.event, on_frame=on_frame)
+        self.bus = bus
+        self.jitter = JitterStats()
+        self._stats_every = max(1, round(1.0 / cfg.timing.period_s))
+        self._heartbeat_ns = round(self.rig.heartbeat_period_s * 1e9)
+        self._next_hb_ns = 0
+        self._last_n: int | None = None  # the last cycle begun on the rig
+        self._last_cmd: tuple[int, CommandMode] | None = None  # (n, mode) last sent
+        self._log_time: int | None = 0 if self.lockstep else None
+        self._stopped = False
+
+    @property
+    def state(self) -> State:
+        return self.supervisor.state
+
+    # ---- logging ------------------------------------------------------------------------
+
+    def event(self, level: str, message: str) -> None:
+        self.result.events.append((level, message))
+        t = time.time_ns()
+        rec = schemas.event(level, message, name="hil.loop", time_ns=t)
+        self._put(EVENTS, rec, self._log_time if self.lockstep else t)
+
+    def _log_frame(self, msg: can.Message, direction: str) -> None:
+        if direction == "tx":
+            msg.timestamp = msg.timestamp or time.time()
+        self._put(
+            CAN_TX if direction == "tx" else CAN_RX, frame_record(msg, direction), self._log_time
+        )
+
+    def _events(self, events: list[tuple[str, str]]) -> None:
+        for level, message in events:
+            self.event(level, message)
+
+    # ---- the run ------------------------------------------------------------------------
+
+    def run(self) -> LoopResult:
+        res = self.result
+        wall0 = time.perf_counter()
+        self.event("info", f"start: {self.load.describe()}")
+        try:
+            self._cycles()
+        except _Abort as exc:
+            self._fault(str(exc))
+        except KeyboardInterrupt:
+            res.state, res.reason = "stopped", "KeyboardInterrupt"
+        except BaseException as exc:
+            res.state, res.reason = "error", f"{type(exc).__name__}: {exc}"
+            self._safe_stop()
+            raise
+        finally:
+            self._safe_stop()
+            self._finish(time.perf_counter() - wall0)
+        return res
+
+    def _finish(self, wall_s: float) -> None:
+        res, sup = self.result, self.supervisor.counters
+        res.wall_s = wall_s
+        res.jitter = self.jitter.summary()
+        res.cycle_us = self.jitter.cycle_us
+        res.lateness_us = self.jitter.lateness_us
+        res.overruns = self.jitter.overruns
+        res.skipped_cycles = self.jitter.skipped
+        res.encoder_missing = sup.encoder_missing
+        res.running_cycles = sup.running_cycles
+        res.saturated_cycles = sup.saturated_cycles
+        res.stale_encoder = self.rig.stale
+        res.malformed = self.rig.malformed()
+        res.rig_boot_counter = self.rig.rig_boot_counter
+        res.bus = dict(getattr(self.bus, "stats", {}) or {})
+        self._stats_record(final=True)
+        self.event(
+            "error" if res.state in ("fault", "error") else "info",
+            f"stop ({res.state}{': ' + res.reason if res.reason else ''}) after "
+            f"{res.cycles} cycles",
+        )
+
+    def _fault(self, why: str) -> None:
+        self._events(self.supervisor.fault(why))
+        self.result.state, self.result.reason = "fault", why
+
+    def _safe_stop(self) -> None:
+        """Mode 0 for the last SYNC (unless already the last COMMAND) and a last heartbeat."""
+        if self._stopped:
+            return
+        self._stopped = True
+        n = self._last_n if self._last_n is not None else 0
+        try:
+            if self._last_cmd != (n, CommandMode.OFF):
+                self.rig.command(n, OFF)
+            self.rig.heartbeat("fault" if self.state is State.FAULT else "stopped")
+        except Exception as exc:  # the bus is gone: nothing more can be sent
+            self.result.events.append(("error", f"stop command not sent: {exc}"))
+
+    def _stats_record(self, final: bool = False) -> None:
+        r, rig = self.result, self.rig
+        rec = {
+            "cycles": r.cycles,
+            **self.jitter.window(),
+            "overruns": self.jitter.overruns,
+            "skipped_cycles": self.jitter.skipped,
+            "encoder_missing": self.supervisor.counters.encoder_missing,
+            "stale_encoder": rig.stale,
+            "malformed": sum(rig.malformed().values()),
+            "log_dropped": int(self.sink.dropped),
+            "bus_load": self.load.load_worst,
+            "final": final,
+        }
+        self._put(STATS, rec, self._log_time)
+
+    # ---- the cycles ---------------------------------------------------------------------
+
+    def _cycles(self) -> None:
+        res = self.result
+        t0 = self.clock.now_ns()
+        if not self.lockstep:
+            t0 += self.period_ns  # the first deadline: one period from now
+        self._next_hb_ns = t0
+        n = 0
+        while n < self.n_end:
+            if self.should_stop():
+                res.state, res.reason = "stopped", "signal"
+                return
+            skipped = 0 if self.lockstep else self._skip_passed(t0, n)
+            n += skipped
+            if n >= self.n_end:
+                break
+            self._cycle(t0, n, skipped)
+            if self.state is State.FAULT:
+                self.result.state, self.result.reason = "fault", self.supervisor.fault_reason
+                return
+            n += 1
+        res.state, res.reason = "finished", ""
+
+    def _skip_passed(self, t0: int, n: int) -> int:
+        """Deadlines already passed before cycle ``n`` (an overrun): skip to the latest one."""
+        behind = (self.clock.now_ns() - t0) // self.period_ns
+        if behind <= n:
+            return 0
+        skipped = min(behind, self.n_end) - n
+        self.jitter.overruns += 1
+        self.jitter.skipped += skipped
+        self.event("warning", f"overrun: {skipped} deadline(s) skipped at seq {n}")
+        return skipped
+
+    def _cycle(self, t0: int, n: int, skipped: int) -> None:
+        """One cycle: read -> update -> write, then the record."""
+        clock, perf = self.clock, time.perf_counter_ns
+        deadline = t0 + n * self.period_ns
+        self._log_time = deadline if self.lockstep else None
+        wake = clock.sleep_until(deadline)
+        c0 = perf()
+        # read
+        self.rig.drain()
+        self.rig.start_cycle(n)
+        self._last_n = n
+        t_sync = clock.now_ns()
+        m = self._read_measurement(n, t_sync)
+        t_enc = clock.now_ns() if m is not None else None
+        # update
+        t_s = n * self.period_s
+        reference, sp = self.setpoint.step(t_s)
+        k0 = perf()
+        step = self.supervisor.step(n, m, skipped=skipped, setpoint=sp)
+        compute_us = (perf() - k0) * 1e-3
+        self._events(step.events)
+        # write
+        cmd = step.command
+        self.rig.command(n, cmd)
+        self._last_cmd = (n, cmd.mode)
+        t_cmd = clock.now_ns()
+        c1 = perf()
+        self._heartbeat(t_cmd)
+        cycle_us = (c1 - c0) * 1e-3
+        lateness_us = (wake - deadline) * 1e-3
+        self.jitter.add(lateness_us, cycle_us)
+        self._trace(n, t_s, reference, step)
+        timing = (deadline, wake, t_sync, t_enc, t_cmd, compute_us, lateness_us, cycle_us)
+        self._put(
+            CYCLE, self._cycle_record(n, t_s, reference, sp, step, skipped, timing), self._log_time
+        )
+        if self.result.cycles % self._stats_every == 0:
+            self._stats_record()
+            if self.on_progress is not None:
+                self.on_progress(n + 1, self.n_end)
+
+    def _read_measurement(self, n: int, sent_ns: int) -> Measurement | None:
+        m = self.rig.read(n, self._timeout_left(sent_ns))
+        if m is None and self.lockstep and not self.synchronous:
+            raise _Abort(
+                f"lockstep: no ENCODER({n}) within timing.lockstep_abort_s = "
+                f"{self.cfg.timing.lockstep_abort_s:g} s of wall-clock time"
+            )
+        return m
+
+    def _timeout_left(self, sent_ns: int) -> Callable[[], float]:
+        """How long a read may still wait: 0 (answers queued), wall clock, or the deadline."""
+        if self.synchronous:
+            return lambda: 0.0
+        if self.lockstep:
+            until = time.monotonic() + self.cfg.timing.lockstep_abort_s
+            return lambda: max(0.0, until - time.monotonic())
+        until = (sent_ns + round(self.cfg.timing.encoder_timeout_s * 1e9)) * 1e-9
+        now_ns = self.clock.now_ns
+        return lambda: max(0.0, until - now_ns() * 1e-9)
+
+    def _heartbeat(self, now_ns: int) -> None:
+        if now_ns < self._next_hb_ns:
+            return
+        self._next_hb_ns = max(self._next_hb_ns + self._heartbeat_ns, now_ns)
+        self.rig.heartbeat(str(self.state))
+
+    def _trace(self, n: int, t_s: float, reference: float, step: CycleStep) -> None:
+        res = self.result
+        res.cycles += 1
+        res.last_seq = n
+        res.t_s.append(t_s)
+        res.reference.append(reference)
+        res.speed.append(step.speed_rad_s)
+        res.saturated.append(1 if step.command.saturated else 0)
+
+    def _cycle_record(self, n, t_s, reference, sp, step: CycleStep, skipped, timing) -> dict:
+        deadline, wake, t_sync, t_enc, t_cmd, compute_us, lateness_us, cycle_us = timing
+        cmd = step.command
+        sat = bool(cmd.saturated)
+        return {
+            "seq": n,
+            "t_deadline_ns": deadline,
+            "t_wake_ns": wake,
+            "t_sync_ns": t_sync,
+            "t_encoder_ns": t_enc,
+            "t_command_ns": t_cmd,
+            "plant_time_s": t_s,
+            "count": step.count,
+            "count_unwrapped": step.count_unwrapped,
+            "rig_time_us": step.rig_time_us,
+            "encoder_status": step.status,
+            "position_rad": step.count_unwrapped * self.cfg.encoder.motor_rad_per_count,
+            "speed_rad_s": step.speed_rad_s,
+            "reference_rad_s": reference,
+            "setpoint_rad_s": sp,
+            "error_rad_s": sp - step.speed_rad_s,
+            "command_raw": step.command_raw,
+            "command_applied": cmd.value,
+            "command_mode": int(cmd.mode),
+            "saturated": sat,
+            "drive_saturated": step.drive_saturated,
+            "rate_limited": step.rate_limited,
+            "anti_windup_active": sat,
+            "integrator_state": step.integrator_state,
+            "compute_us": compute_us,
+            "lateness_us": lateness_us,
+            "cycle_us": cycle_us,
+            "encoder_missing": step.encoder_missing,
+            "missed_in_a_row": step.missed_in_a_row,
+            "skipped_cycles": skipped,
+            "flags": int(cmd.enable) | (int(cmd.fault_reset) << 1) | (int(sat) << 2),
+            "state": str(step.state),
+        }

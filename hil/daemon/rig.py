@@ -1,0 +1,181 @@
+"""The rig layer: what the loop needs from a rig, one implementation per rig profile.
+
+:class:`RigLink` is the interface; :class:`HilRigLink` is the project's own protocol (the
+DBC in ``drivers``: SYNC, ENCODER, COMMAND, heartbeats, EMCY). It maps frames to
+:class:`~hil.daemon.cycle.Measurement` and :class:`~hil.daemon.cycle.Command` to frames;
+the loop decides when, and how long a read may wait.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from typing import Protocol
+
+import can
+
+from drivers.protocol import (
+    COMMAND,
+    DAEMON_HEARTBEAT,
+    DAEMON_RX,
+    EMCY,
+    ENCODER,
+    HEARTBEAT,
+    SEQ_MODULUS,
+    SYNC,
+    FrameDecoder,
+)
+from drivers.protocol import Protocol as HilProtocol
+from hil.daemon.cycle import Command, CommandMode, Measurement, RigStatus
+
+#: ENCODER status signals in :class:`RigStatus` bit order
+STATUS_SIGNALS = tuple(flag.name.lower() for flag in RigStatus)
+#: the supervisor's state -> DAEMON_HEARTBEAT.state (any other: ``ready``)
+HEARTBEAT_STATES = {"running": "enabled", "fault": "fault", "starting": "boot_up"}
+MODE_NAMES = {
+    CommandMode.OFF: "off",
+    CommandMode.TORQUE: "torque_nm",
+    CommandMode.VOLTAGE: "voltage",
+}
+
+#: ``(level, message)`` to the run's events
+EventHook = Callable[[str, str], object]
+#: ``(message, "rx" | "tx")`` to the frame log
+FrameHook = Callable[[can.Message, str], object]
+
+
+class RigLink(Protocol):
+    """A rig as the loop sees it: cycle start, one measurement, one command, heartbeats."""
+
+    heartbeat_period_s: float
+    stale: int  #: measurements of an earlier cycle, dropped
+    rig_boot_counter: int | None  #: the rig's boot counter, once it was heard
+
+    def start_cycle(self, n: int) -> None:
+        """Begin cycle ``n`` on the rig (SYNC)."""
+
+    def read(self, n: int, timeout_left: Callable[[], float]) -> Measurement | None:
+        """Cycle ``n``'s measurement, or None once ``timeout_left()`` is 0 without it."""
+
+    def drain(self) -> None:
+        """Handle what arrived between cycles, without waiting."""
+
+    def command(self, n: int, command: Command) -> None:
+        """Send cycle ``n``'s command."""
+
+    def heartbeat(self, state: str) -> None:
+        """Send the daemon's heartbeat for supervisor state ``state`` (or ``stopped``)."""
+
+    def malformed(self) -> dict[str, int]:
+        """Malformed frames received, by kind (they were dropped)."""
+
+
+class HilRigLink:
+    """The hilrig protocol over a python-can bus (:class:`~drivers.bus.RigBus` or in-process)."""
+
+    def __init__(
+        self,
+        bus,
+        protocol: HilProtocol,
+        *,
+        on_event: EventHook,
+        on_frame: FrameHook | None = None,
+        boot_counter: int = 0,
+    ):
+        self.bus = bus
+        self.proto = protocol
+        self.decoder = FrameDecoder(protocol, DAEMON_RX)
+        self._on_event = on_event
+        self._on_frame = on_frame
+        self.boot_counter = boot_counter
+        self.heartbeat_period_s = protocol.cycle_time_s(DAEMON_HEARTBEAT)
+        self.stale = 0
+        self.rig_boot_counter: int | None = None
+        self.rig_events: Counter[str] = Counter()
+        self._enc_seq_mask = protocol.modulus(ENCODER, "seq") - 1
+        self._modes = {m: protocol.choices(COMMAND, "mode")[n] for m, n in MODE_NAMES.items()}
+        self._hb_states = protocol.choices(DAEMON_HEARTBEAT, "state")
+        self._emcy_codes = {v: k for k, v in protocol.choices(EMCY, "code").items()}
+        self._rig_states = {v: k for k, v in protocol.choices(HEARTBEAT, "state").items()}
+
+    # ---- out ----------------------------------------------------------------------------
+
+    def _send(self, name: str, values: dict) -> None:
+        msg = self.proto.message(name, values)
+        self.bus.send(msg)
+        if self._on_frame is not None:
+            self._on_frame(msg, "tx")
+
+    def start_cycle(self, n: int) -> None:
+        self._send(SYNC, {"seq": n % SEQ_MODULUS})
+
+    def command(self, n: int, command: Command) -> None:
+        value, mode, enable, reset, saturated = command
+        self._send(
+            COMMAND,
+            {
+                "value": value,
+                "seq": n % SEQ_MODULUS,
+                "mode": self._modes[mode],
+                "enable": int(enable),
+                "fault_reset": int(reset),
+                "saturated": int(saturated),
+            },
+        )
+
+    def heartbeat(self, state: str) -> None:
+        hb = HEARTBEAT_STATES.get(state, state if state == "stopped" else "ready")
+        self._send(
+            DAEMON_HEARTBEAT, {"state": self._hb_states[hb], "boot_counter": self.boot_counter}
+        )
+
+    # ---- in -----------------------------------------------------------------------------
+
+    def read(self, n: int, timeout_left: Callable[[], float]) -> Measurement | None:
+        target = n & self._enc_seq_mask
+        while (msg := self.bus.recv(timeout_left())) is not None:
+            v = self._receive(msg)
+            if v is None:
+                continue
+            if int(v["seq"]) == target:
+                status = sum(int(v[s]) << i for i, s in enumerate(STATUS_SIGNALS))
+                return Measurement(int(v["count"]), int(v["rig_time_us"]), status)
+            self.stale += 1
+        return None
+
+    def drain(self) -> None:
+        while (msg := self.bus.recv(0.0)) is not None:
+            if self._receive(msg) is not None:
+                self.stale += 1  # an ENCODER between cycles is late
+
+    def _receive(self, msg: can.Message) -> dict | None:
+        """An ENCODER's values; other frames handled here (None)."""
+        if self._on_frame is not None:
+            self._on_frame(msg, "rx")
+        got = self.decoder.decode(msg)
+        if got is None:
+            return None
+        name, v = got
+        if name == ENCODER:
+            return v
+        if name == HEARTBEAT:
+            self._rig_heartbeat(v)
+        elif name == EMCY:
+            code = self._emcy_codes.get(int(v["code"]), f"{int(v['code']):#06x}")
+            self.rig_events[f"emcy_{code}"] += 1
+            self._on_event("info" if code == "no_error" else "warning", f"rig EMCY {code}")
+        return None
+
+    def _rig_heartbeat(self, v: dict) -> None:
+        boot = int(v["boot_counter"])
+        state = self._rig_states.get(int(v["state"]), str(v["state"]))
+        if self.rig_boot_counter is None:
+            self._on_event("info", f"rig heartbeat: state {state}, boot counter {boot}")
+        elif boot != self.rig_boot_counter or state == "boot_up":
+            self._on_event(
+                "warning", f"rig rebooted (boot counter {self.rig_boot_counter} -> {boot})"
+            )
+        self.rig_boot_counter = boot
+
+    def malformed(self) -> dict[str, int]:
+        return dict(self.decoder.malformed)
