@@ -7,7 +7,8 @@ what the daemon calls once per cycle::
     out = ctrl.step(setpoint, measurement, drive_saturated=status_bit)
     send(out.u)
 
-Law interface (duck-typed):
+Law interface (:class:`ControlLaw`, a ``typing.Protocol``: every law in ``hil/control``
+satisfies it structurally):
 
 - ``output(r, y) -> u_unlimited``: advances the law's operators by one sample;
 - ``commit(excess, sat_dir)``: updates the integral state with anti-windup. ``excess`` is
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from hil.control.limits import Limits
 
@@ -48,6 +50,18 @@ class ControlOutput:
         return ControlOutput(self.u, self.u_unlimited, self.saturated, self.integral, self.fault)
 
 
+class ControlLaw(Protocol):
+    """What :class:`Controller` needs of a law (see the module docstring for each call)."""
+
+    integral: float
+
+    def output(self, r: float, y: float) -> float: ...
+    def commit(self, excess: float, sat_dir: int) -> None: ...
+    def reset(self) -> None: ...
+    def initialise(self, u: float, r: float, y: float) -> None: ...
+    def set_anti_windup(self, method: str, tracking_gain: float | None) -> None: ...
+
+
 class Controller:
     """One law + limits, stepped once per period. See the module docstring."""
 
@@ -65,7 +79,7 @@ class Controller:
         "_y_last",
     )
 
-    def __init__(self, law, limits: Limits, period: float):
+    def __init__(self, law: ControlLaw, limits: Limits, period: float):
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period}")
         self.period = float(period)
@@ -99,7 +113,7 @@ class Controller:
         out.saturated = out.fault = False
         out.integral = 0.0
 
-    def switch(self, law, limits: Limits | None = None) -> None:
+    def switch(self, law: ControlLaw, limits: Limits | None = None) -> None:
         """Bumpless change to ``law`` (new parameters or a different law) while running.
 
         The new law's states are initialised from the last command and the last (setpoint,
