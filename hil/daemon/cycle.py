@@ -86,11 +86,18 @@ class Command(NamedTuple):
 
 
 OFF = Command()
+_RESET = Command(fault_reset=True)
+# plain ints: an IntFlag ``&`` builds an enum member, ~1 us a cycle
+_FAULT, _DRIVE_SATURATED = int(RigStatus.FAULT), int(RigStatus.DRIVE_SATURATED)
 
 
 @dataclass(slots=True)
 class CycleStep:
-    """What :meth:`Supervisor.step` decided, with the record fields it knows."""
+    """What :meth:`Supervisor.step` decided, with the record fields it knows.
+
+    The supervisor returns the same object every step (as ``Controller`` does its output):
+    read it before the next step.
+    """
 
     command: Command
     state: State
@@ -147,6 +154,7 @@ class Supervisor:
         self._missed_row = 0
         self._reset_phase = 0
         self._reset_tries = 0
+        self._out = CycleStep(OFF, self.state, 0, 0, 0, 0, 0.0, False)
 
     @classmethod
     def from_config(cls, cfg, controller: Controller | None = None) -> Supervisor:
@@ -168,29 +176,25 @@ class Supervisor:
         self, n: int, measurement: Measurement | None, *, skipped: int, setpoint: float
     ) -> CycleStep:
         """Cycle ``n`` (deadline index): ``skipped`` deadlines passed unserved just before it."""
-        events: list[tuple[str, str]] = []
+        out = self._out
+        events = out.events
+        events.clear()
         gap = self._measure(n, measurement, skipped, events)
-        rig_fault = measurement is not None and bool(measurement.status & RigStatus.FAULT)
-        self._transition(gap, measurement, rig_fault, events)
+        rig_fault = measurement is not None and bool(measurement.status & _FAULT)
+        if rig_fault or gap > self.max_missed or self.state is not State.RUNNING:
+            self._transition(gap, measurement, rig_fault, events)
         reset = self._reset_edge(events) if self.state is State.RESETTING else False
         m = self._held
-        out = CycleStep(
-            OFF,
-            self.state,
-            m.count,
-            self._count,
-            m.rig_time_us,
-            m.status,
-            self._speed_rad_s,
-            bool(m.status & RigStatus.DRIVE_SATURATED),
-            encoder_missing=measurement is None,
-            missed_in_a_row=self._missed_row,
-            events=events,
-        )
+        out.count, out.count_unwrapped, out.rig_time_us = m.count, self._count, m.rig_time_us
+        out.status, out.speed_rad_s = m.status, self._speed_rad_s
+        out.drive_saturated = bool(m.status & _DRIVE_SATURATED)
+        out.encoder_missing, out.missed_in_a_row = measurement is None, self._missed_row
+        out.command_raw = out.integrator_state = 0.0
+        out.rate_limited = False
         if self.state is State.RUNNING:
             self._control(out, skipped, setpoint)
-        elif reset:
-            out.command = Command(fault_reset=True)
+        else:
+            out.command = _RESET if reset else OFF
         out.state = self.state
         return out
 

@@ -73,7 +73,7 @@ CYCLE = {
         "rate_limited": _bool("the rate limit acted"),
         "anti_windup_active": _bool("anti-windup changed the integral state this cycle"),
         "integrator_state": _num("the controller's integral state after anti-windup"),
-        "compute_us": _num("controller computation time"),
+        "compute_us": _num("the supervisor's step, the controller's included (wall time)"),
         "lateness_us": _num("wake time - deadline"),
         "cycle_us": _num("wake-to-COMMAND time"),
         "encoder_missing": _bool("ENCODER(n) was missing or late (last value repeated)"),
