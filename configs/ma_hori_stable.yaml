@@ -1,5 +1,5 @@
 # Ma & Hori rig (Table 1, undamped, 0.5 deg backlash) with the CDM structure of eq. (14)
-# (set-point-I PID^k, Ki = 72.178, Kd = -0.00278 as corrected in PAPERS.md), k = 0.5,
+# (set-point-I PID^k, Ki = 72.178, Kd = -0.00278 as corrected in docs/papers.md, "Eq. (14): the CDM gains"), k = 0.5,
 # L/T = 100, and Kp retuned from 0.9754 to 0.5. The embedded default of `hil sim`.
 #
 # Why Kp = 0.5, measured with `hil sim` (lockstep, T = 1 ms, 8000 counts/rev, d = 0.2 ms):

@@ -22,7 +22,7 @@ from hil.control.approx import (
 
 
 def test_paper_second_order_approximant_is_crone1_not_oustaloup() -> None:
-    """PAPERS.md: Dulf's (0.0034s^2 + 0.0627s + 0.1488)/(s^2 + 3.4955s + 1.0098) is the
+    """docs/papers.md: Dulf's (0.0034s^2 + 0.0627s + 0.1488)/(s^2 + 3.4955s + 1.0098) is the
     first-generation CRONE form (2 pairs over [0.3, 30] for Ki s^-0.95, |G(j1)| = 1, plus
     Kp), although the paper calls it Oustaloup's."""
     num, den = fopi_rational(0.0016004, 0.044671, crone1(-0.95, 0.3, 30.0, 2))
@@ -36,7 +36,7 @@ def test_paper_second_order_approximant_is_crone1_not_oustaloup() -> None:
 
 
 def test_paper_approximant_leaves_the_stated_steady_state_error() -> None:
-    # DC gain 0.1488/1.0098 with the plant gain 194: 1/(1 + 194*0.14736) = 3.4 % (PAPERS.md)
+    # DC gain 0.1488/1.0098 with the plant gain 194: 1/(1 + 194*0.14736) = 3.4 % (docs/papers.md)
     num, den = fopi_rational(0.0016004, 0.044671, crone1(-0.95, 0.3, 30.0, 2))
     dc = num[-1] / den[-1]
     assert math.isclose(100.0 / (1.0 + 194.0 * dc), 3.4, abs_tol=0.05)

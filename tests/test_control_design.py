@@ -1,4 +1,4 @@
-"""Design tools against the papers' numbers (corrected per PAPERS.md) and closed forms."""
+"""Design tools against the papers' numbers (corrected per docs/papers.md) and closed forms."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ K, TAU = 194.0, 0.06025
 
 
 def test_dulf_gains_from_the_vector_form() -> None:
-    """PAPERS.md typo: the printed design equations have sign typos; the vector form gives
+    """docs/papers.md, "The FO-PI gains: the sign typos": the vector form gives
     Kp = 0.0016004, Ki = 0.044671 (paper: 0.0016, 0.0447) at w = 3, alpha = 0.95, k = 0.95."""
     kp, ki = dulf_gains(K, TAU, 3.0, 0.95, 0.95)
     assert abs(kp - 0.0016004) < 5e-8  # half a unit of the 5th significant digit
@@ -47,7 +47,7 @@ def test_paper_printed_ki_formula_is_not_what_gives_its_own_numbers() -> None:
 
 def test_kessler_ti_and_its_phase_margin() -> None:
     d = kessler_pi(K, TAU)
-    assert math.isclose(d["ti"], 23.377, abs_tol=5e-4)  # PAPERS.md: Ti = 2 k T
+    assert math.isclose(d["ti"], 23.377, abs_tol=5e-4)  # docs/papers.md: Ti = 2 k T
     # L = 1/(2 T s (T s + 1)): |L| = 1 at x = wT with x^2 (1 + x^2) = 1/4, x^2 = (sqrt2 - 1)/2;
     # PM = 90 - atan(x) deg = 65.53 deg (the paper's "65 deg")
     x = math.sqrt((math.sqrt(2) - 1) / 2)
@@ -56,7 +56,7 @@ def test_kessler_ti_and_its_phase_margin() -> None:
 
 
 def test_cdm_gains_corrected() -> None:
-    """PAPERS.md typo: eq. (14) on the two-inertia model J_M = Jm + Jg gives Kd = -0.00278
+    """docs/papers.md: eq. (14) on the two-inertia model J_M = Jm + Jg gives Kd = -0.00278
     (paper -0.003), Ki = 72.178, Kp = 0.9754 (paper 0.979)."""
     d = cdm_pid(0.0007, 0.0034, 0.0029, 198.49)
     assert abs(d["kd"] - -0.00278) < 5e-6
@@ -76,7 +76,7 @@ def test_fopi_true_crossover_differs_from_the_design_frequency() -> None:
     assert math.isclose(d.margins.phase_margin_deg, pm, abs_tol=1e-9)
     assert wc > 3 * 2  # |CP(j3)| = 3.04 > 1: the loop crosses well above w = 3
     a = d.approx
-    # the approximant's DC gain and the 3.4 % it leaves (PAPERS.md)
+    # the approximant's DC gain and the 3.4 % it leaves (docs/papers.md)
     assert math.isclose(a["dc_gain"], a["num"][-1] / a["den"][-1])
     assert 3.3 < a["steady_state_error_pct"] < 3.5
     # the paper reports 95 deg with its approximant; ours with the same approximant:

@@ -24,7 +24,7 @@ from hil.metrics import step_metrics
 T = 1e-3
 K_MOTOR, TAU_MOTOR = 194.0, 0.06025  # Dulf's DC motor
 J_RIGID = 0.007  # Ma & Hori's Jm + Jg + Jl as one rigid body (kg m^2)
-CDM = dict(kp=0.9754, ki=72.178, kd=-0.00278)  # PAPERS.md, eq. (14) corrected
+CDM = dict(kp=0.9754, ki=72.178, kd=-0.00278)  # docs/papers.md, "Eq. (14): the CDM gains"
 
 
 def closed_loop(ctrl: Controller, setpoints, plant, y0: float = 0.0):

@@ -175,7 +175,7 @@ def test_lockstep_without_an_answer_faults_after_the_wall_clock_abort():
 
 
 def test_bus_load_matches_the_design_figures_and_refuses_above_the_limit():
-    """DESIGN.md: three frames per 1 ms cycle take 28-34 % of a 1 Mbit/s bus."""
+    """docs/design.md, "Protocol": 3 frames per 1 ms cycle, 28.6-34.6 % of a 1 Mbit/s bus."""
     load = bus_load(Protocol(), 0.001, 1_000_000)
     assert 0.28 <= load.load < load.load_worst <= 0.35
     # 44 framing bits + 3 interframe bits + 8 per byte; stuffing <= 1 per 4 stuffed bits

@@ -1,6 +1,6 @@
 """The linear three-inertia model (no backlash gap) against corrected eq. (13) of Ma & Hori.
 
-Eq. (13) is typed here from PAPERS.md (with the corrected s^2 coefficient of the
+Eq. (13) is typed here from docs/papers.md (with the corrected s^2 coefficient of the
 denominator), independently of the plant code; the plant's state-space model, its
 integrator and `hil model info` are compared against it.
 """

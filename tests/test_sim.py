@@ -28,7 +28,7 @@ from hil.mcapio import LogReader, is_complete, schema_for, validate
 ROOT = Path(__file__).resolve().parent.parent
 STABLE = ROOT / "configs" / "ma_hori_stable.yaml"
 DULF = ROOT / "configs" / "dulf_dc_motor.yaml"
-#: control-relevant fields of /hil/cycle (DESIGN.md "The emulator": lockstep determinism)
+#: control-relevant fields of /hil/cycle (docs/design.md, "Determinism")
 CONTROL_FIELDS = (
     "seq",
     "count",
@@ -153,7 +153,7 @@ def test_dc_motor_reaches_the_setpoint_with_zero_steady_state_error(capsys):
 
 def test_stable_config_is_stable_and_the_paper_config_chatters(capsys):
     """ma_hori_stable: settles, no cycle at the torque limit after the rise; paper gains:
-    the command sits at the limit most of the time (PAPERS.md: Kp = 18 > 2J/T)."""
+    the command sits at the limit most of the time (docs/papers.md: Kp = 18 > 2J/T)."""
     cfg = load_config(STABLE)
     runs = run_sim(cfg, duration_s=1.0)
     res = runs.result

@@ -14,7 +14,7 @@ from hil.control.fopi import compare_realisations
 
 HELP = "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14)"
 DESCRIPTION = """\
-Controller design from the papers (corrected forms, see shared/PAPERS.md):
+Controller design from the papers (corrected forms, see docs/papers.md):
 
   hil design fopi --plant-gain 194 --plant-tau 0.06025 --wgc 3 --alpha 0.95 --k 0.95 \\
                   --approx crone1 --order 2 --band 0.3 30

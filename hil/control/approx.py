@@ -6,7 +6,8 @@
   zero/pole pairs over [wb, wh] with the recursive ratios alpha = (wh/wb)^(|a|/n) and
   eta = (wh/wb)^((1-|a|)/n), first corner wb*sqrt(eta), gain set for unit magnitude at
   1 rad/s (their second-order approximant is this with n = 2 over [0.3, 30], not
-  Oustaloup's 2N+1 formula, which always gives odd orders; see ``shared/PAPERS.md``).
+  Oustaloup's 2N+1 formula, which always gives odd orders; see docs/papers.md,
+  "The second-order approximant is CRONE, not Oustaloup").
 - :func:`discretise`: Tustin (optional prewarp) or zero-order hold at period T, as
   second-order sections; :class:`SosFilter` runs them one sample at a time with
   preallocated state (the operator interface of :mod:`hil.control.fractional`).

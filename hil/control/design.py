@@ -1,6 +1,6 @@
 """Controller design: Dulf's optimum-magnitude FO-PI, Kessler's PI, the CDM PID of Ma & Hori.
 
-All formulas are the corrected forms of ``shared/PAPERS.md``:
+All formulas are the corrected forms of docs/papers.md:
 
 - **FO-PI (Dulf, Şuşcă & Kovács)** for P(s) = K/(T s + 1): at the design frequency w the
   open loop must satisfy |C P| = k/sqrt(1-k^2) and angle(C P) = -90 deg (closed-loop

@@ -42,7 +42,7 @@ NONFINITE = {
     "additionalProperties": {"enum": ["nan", "inf", "-inf"]},
 }
 
-#: The per-cycle record (DESIGN.md "One control cycle"). Times are CLOCK_MONOTONIC ns.
+#: The per-cycle record (docs/design.md, "One control cycle"). Times are CLOCK_MONOTONIC ns.
 CYCLE = {
     "title": "hil.Cycle",
     "description": "one control cycle of the daemon",
