@@ -1,10 +1,12 @@
-"""The rig protocol: ``configs/rig.dbc`` through cantools, re-addressed for a node and id base.
+"""The rig protocol: ``drivers/rig.dbc`` through cantools, re-addressed for a node and id base.
 
 The DBC is the only description of the frame layouts. For the 1 kHz hot path a small codec
 is *derived* from the DBC's signal definitions at start-up (shift and mask on one
 little-endian integer); the tests check it equal to cantools on every message, so there is
 never a second hand-written layout. Received frames go through :class:`FrameDecoder`, which
 counts malformed frames by kind and drops them: nothing raises out of the receive path.
+The DBC is package data of ``drivers`` (read through :mod:`importlib.resources`), so it
+ships inside the wheel.
 """
 
 from __future__ import annotations
@@ -14,12 +16,15 @@ import struct
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from importlib.resources import files
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 import can
 import cantools
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "configs" / "rig.dbc"
+#: the rig DBC, shipped inside this package (a real file in a checkout and an installed wheel)
+DEFAULT_DBC: Traversable = files("drivers").joinpath("rig.dbc")
 NODE_ID_MIN, NODE_ID_MAX = 1, 15
 #: the highest id base that keeps every id (base + 0x5F) below CANopen's heartbeat range
 ID_BASE_MAX = 0x6A0
@@ -173,12 +178,15 @@ class Protocol:
         self,
         node_id: int = 1,
         id_base: int = DEFAULT_ID_BASE,
-        dbc_path: str | Path = DEFAULT_DBC,
+        dbc_path: str | Path | Traversable = DEFAULT_DBC,
     ):
         validate_address(node_id, id_base)
         self.node_id = node_id
         self.id_base = id_base
-        self.db = cantools.database.load_file(str(dbc_path), strict=True)
+        source = Path(dbc_path) if isinstance(dbc_path, str) else dbc_path
+        self.db = cantools.database.load_string(
+            source.read_text(encoding="cp1252"), database_format="dbc", strict=True
+        )
         file_attrs = self.db.dbc.attributes
         file_base = file_attrs["HilIdBase"].value
         file_node = file_attrs["HilNodeId"].value

@@ -9,6 +9,7 @@ allowed, and the CLI exits with status 2.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
 from typing import Literal
 
@@ -19,7 +20,8 @@ from hil.schema import ConfigError, from_mapping, to_plain
 from plant_emulator.params import RigConfig
 
 SCHEMA_VERSION = 1
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: the shipped configs: package ``hil_configs`` (top-level ``configs/``, mapped in pyproject.toml)
+CONFIG_DIR = Path(files("hil_configs"))  # a real folder: setuptools installs unpacked
 DEFAULT_CONFIG = CONFIG_DIR / "ma_hori_stable.yaml"
 
 

@@ -1,4 +1,4 @@
-"""configs/rig.dbc through cantools, the DBC-derived hot-path codec, and malformed frames."""
+"""drivers/rig.dbc through cantools, the DBC-derived hot-path codec, and malformed frames."""
 
 from __future__ import annotations
 

@@ -10,9 +10,10 @@ from hil.schema import ConfigError
 
 HELP = "write the rig DBC for another node id or id base"
 DESCRIPTION = (
-    "Write configs/rig.dbc re-addressed for node N (1..15) and an id base (default 0x100):\n"
-    "SYNC base+0x10, ENCODER base+0x20+N, COMMAND base+0x30+N, DAEMON_HEARTBEAT base+0x40,\n"
-    "HEARTBEAT base+0x40+N, EMCY base+0x50+N. Decode traffic with\n"
+    "Write the rig DBC (drivers/rig.dbc, shipped in the package) re-addressed for node N\n"
+    "(1..15) and an id base (default 0x100): SYNC base+0x10, ENCODER base+0x20+N,\n"
+    "COMMAND base+0x30+N, DAEMON_HEARTBEAT base+0x40, HEARTBEAT base+0x40+N, EMCY base+0x50+N.\n"
+    "Without options: the DBC as shipped (node 1, base 0x100). Decode traffic with\n"
     "  candump vcan0 | python -m cantools decode FILE"
 )
 

@@ -1,5 +1,5 @@
 """A short session on vcan0, captured by can-utils' candump, decodes with the DBC through
-`python -m cantools decode configs/rig.dbc`.
+`python -m cantools decode drivers/rig.dbc`.
 
 The emulator runs here in a thread on its own SocketCAN socket (its process behaviour is
 tests/vcan/test_emulator_vcan.py), which spares one slow process start in the VM.
