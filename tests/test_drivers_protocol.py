@@ -25,7 +25,7 @@ from drivers.protocol import (
 PROTO = Protocol()
 DB = cantools.database.load_file(str(DEFAULT_DBC))
 
-# The id plan of DESIGN.md ("One control cycle"), node 1 at base 0x100
+# The id plan (docs/design.md, "Protocol"), node 1 at base 0x100
 DESIGN_IDS = {"SYNC": 0x110, "ENCODER": 0x121, "COMMAND": 0x131, "HEARTBEAT": 0x141, "EMCY": 0x151}
 
 
