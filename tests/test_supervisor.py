@@ -10,6 +10,7 @@ for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -70,12 +71,17 @@ def close(a: float, b: float) -> bool:
     return a == pytest.approx(b, rel=1e-9, abs=1e-12)
 
 
+def snap(step):
+    """A copy of a CycleStep: the supervisor reuses one object for every step."""
+    return dataclasses.replace(step, events=list(step.events))
+
+
 def _run_to_running(sup: Supervisor, cfg, rig: Counts, n_cycles: int, sp: float, ref=None):
     """Cycles 0..n_cycles-1 with good measurements; ``ref`` (a Controller) is stepped alike
     from cycle 0 on with the closed-form speed (0 at the first sample: no difference yet)."""
     steps = []
     for n in range(n_cycles):
-        steps.append(sup.step(n, rig.at(n), skipped=0, setpoint=sp))
+        steps.append(snap(sup.step(n, rig.at(n), skipped=0, setpoint=sp)))
         if ref is not None:
             ref.step(sp, 0.0 if n == 0 else rig.speed(cfg))
     return steps
@@ -251,7 +257,8 @@ def test_a_latched_fault_at_start_is_reset_by_edges_then_faults():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="hil/daemon/cycle.py:259 `if self._reset_tries > RESET_ATTEMPTS and not reset:` "
+    reason="hil/daemon/cycle.py Supervisor._reset_edge: "
+    "`if self._reset_tries > RESET_ATTEMPTS and not reset:` "
     "sends RESET_ATTEMPTS + 1 edges (4) before FAULT; the rule (module doc 'at most "
     "RESET_ATTEMPTS edges', docs/daemon.md 'after 3 edges', the reason text) says 3",
 )
