@@ -1,8 +1,9 @@
 """Opening a CAN bus the python-can way, and a receive/send wrapper that counts what goes wrong.
 
-:func:`open_bus` takes the config's bus section and the CLI's ``-i/-c/-b/--bus-kwargs``
-(CLI wins); whatever is left unset comes from python-can's own sources (config file section
-``context``, ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``). :class:`RigBus` wraps the
+:func:`open_bus_from` takes the config's bus section and the CLI's ``-i/-c/-b/--bus-kwargs``
+(:func:`add_bus_arguments`; CLI wins); whatever is left unset comes from python-can's own
+sources (config file section ``context``, ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``).
+Every way opening fails is one :class:`BusOpenError`. :class:`RigBus` wraps the
 bus: kernel receive filters for our ids, a large socket receive buffer and the kernel's
 receive-drop counter (SO_RXQ_OVFL) on SocketCAN, ENOBUFS on send counted, error frames
 decoded into counted events, and a lost bus raised as :class:`BusLost`.
@@ -109,6 +110,15 @@ def decode_error_frame(msg: can.Message) -> list[str]:
     return kinds or ["unspecified_error"]
 
 
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """The python-can bus options (-i/-c/-b/--bus-kwargs), exactly as can.logger has them."""
+    import can.cli
+
+    can.cli.add_bus_arguments(
+        parser, group_title="bus (python-can; overrides the config's bus section)"
+    )
+
+
 def bus_kwargs_from(
     *,
     interface: str | None = None,
@@ -140,6 +150,22 @@ def open_bus(**kwargs: Any) -> can.BusABC:
     except Exception as exc:  # python-can raises many types (OSError, CanError, ValueError...)
         shown = ", ".join(f"{k}={v!r}" for k, v in kwargs.items()) or "python-can defaults"
         raise BusOpenError(f"cannot open CAN bus ({shown}): {type(exc).__name__}: {exc}") from exc
+
+
+def open_bus_from(bus_cfg: Any, namespace: argparse.Namespace | None = None) -> can.BusABC:
+    """The bus of a config's bus section (``interface``, ``channel``, ``bitrate``, ``context``;
+    duck-typed), overridden by the CLI's bus options in ``namespace``. Raises
+    :class:`BusOpenError` (the commands exit with status 2 on it).
+    """
+    return open_bus(
+        **bus_kwargs_from(
+            interface=bus_cfg.interface,
+            channel=bus_cfg.channel,
+            bitrate=bus_cfg.bitrate,
+            context=bus_cfg.context,
+            namespace=namespace,
+        )
+    )
 
 
 def _is_socketcan(bus: can.BusABC) -> bool:

@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.bus import BusLost, BusOpenError, RigBus, bus_kwargs_from, open_bus
+    from drivers.bus import BusLost, BusOpenError, RigBus, open_bus_from
     from drivers.protocol import DAEMON_RX, Protocol
     from hil.daemon.busload import checked_bus_load
     from hil.daemon.loop import ControlLoop
@@ -62,16 +62,9 @@ def run(args: argparse.Namespace) -> int:
     bitrate = getattr(args, "bitrate", None) or cfg.bus.bitrate
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     checked_bus_load(cfg, proto, bitrate)
-    kwargs = bus_kwargs_from(
-        interface=cfg.bus.interface,
-        channel=cfg.bus.channel,
-        bitrate=cfg.bus.bitrate,
-        context=cfg.bus.context,
-        namespace=args,
-    )
     sink = open_log(args, cfg, duration, "hil run")
     try:
-        raw_bus = open_bus(**kwargs)
+        raw_bus = open_bus_from(cfg.bus, args)
     except BusOpenError as exc:
         sink.close()
         print(f"hil run: {exc}", file=sys.stderr)
