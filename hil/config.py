@@ -17,6 +17,7 @@ import yaml
 
 from drivers.encoder import EncoderParams
 from hil.schema import ConfigError, from_mapping, to_plain
+from plant_emulator.delay import check_command_delay
 from plant_emulator.params import RigConfig
 
 SCHEMA_VERSION = 1
@@ -380,16 +381,7 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         t = self.timing
-        if (
-            t.cycle_mode == "immediate"
-            and t.plant_clock == "lockstep"
-            and not t.computation_delay_s
-        ):
-            raise ConfigError(
-                "timing.computation_delay_s",
-                t.computation_delay_s,
-                "must be > 0 s in immediate mode with a lockstep plant (the delay is never silently zero)",
-            )
+        check_command_delay(t.cycle_mode, t.plant_clock, t.computation_delay_s)  # the rig's rule
         if self.name and any(c in self.name for c in "/\\\0"):
             raise ConfigError("name", self.name, "must not contain path separators")
 

@@ -30,6 +30,7 @@ from typing import Any, Literal
 import can
 
 from drivers.bus import BusLost, RigBus
+from drivers.encoder import RIG_TIME_WRAP_US
 from drivers.protocol import (
     COMMAND,
     DAEMON_HEARTBEAT,
@@ -37,18 +38,19 @@ from drivers.protocol import (
     ENCODER,
     HEARTBEAT,
     RIG_RX,
+    SEQ_MODULUS,
     SYNC,
     FrameDecoder,
     Protocol,
 )
+from plant_emulator.delay import check_command_delay
 
-SEQ_MODULUS = 1 << 16
 _SEQ_HALF = SEQ_MODULUS // 2
 
 
 @dataclass(frozen=True)
 class EmulatorSettings:
-    """What the emulator needs from an experiment config (plain values: no hil import)."""
+    """What the emulator needs from an experiment config (plain values)."""
 
     node_id: int = 1
     id_base: int = 0x100
@@ -63,26 +65,18 @@ class EmulatorSettings:
     command_mode: str = "torque_nm"
 
     def __post_init__(self) -> None:
-        if self.plant_clock == "lockstep" and not self.command_delay_s > 0.0:
-            if self.cycle_mode == "immediate":
-                raise ValueError("lockstep immediate mode needs a command delay > 0 s")
-            if self.command_delay_s < 0.0:
-                raise ValueError("the command delay must be >= 0 s")
+        check_command_delay(self.cycle_mode, self.plant_clock, self.command_delay_s)
 
     @classmethod
     def from_config(cls, cfg: Any, *, plant_clock: str | None = None) -> EmulatorSettings:
-        """From an ``ExperimentConfig`` (duck-typed), optionally forcing the plant clock."""
+        """From an ``ExperimentConfig`` (duck-typed), optionally forcing the plant clock.
+
+        The configured ``timing.computation_delay_s`` is checked, not the resolved
+        ``cfg.command_delay_s`` (T when unset): a forced lockstep clock may need it.
+        """
         model = cfg.rig.model
         clock = plant_clock or cfg.timing.plant_clock
-        if (
-            clock == "lockstep"
-            and cfg.timing.cycle_mode == "immediate"
-            and not cfg.timing.computation_delay_s
-        ):
-            raise ValueError(
-                "lockstep in immediate mode needs timing.computation_delay_s > 0 "
-                "(the command delay d is never silently zero or T)"
-            )
+        check_command_delay(cfg.timing.cycle_mode, clock, cfg.timing.computation_delay_s)
         return cls(
             node_id=cfg.bus.node_id,
             id_base=cfg.bus.id_base,
@@ -112,10 +106,10 @@ class Emulator:
     ):
         self.settings = settings
         self.plant = plant
-        self.boot_counter = boot_counter & 0xFF
         self.on_state = on_state
         self.clock = clock
         self.proto = protocol or Protocol(settings.node_id, settings.id_base)
+        self.boot_counter = boot_counter % self.proto.modulus(HEARTBEAT, "boot_counter")
         self.decoder = FrameDecoder(self.proto, RIG_RX)
         self.stats: Counter[str] = Counter()
         self._mode_off = self.proto.choices(COMMAND, "mode")["off"]
@@ -126,8 +120,15 @@ class Emulator:
         self._sync_id = self._ids[SYNC]
         self._command_id = self._ids[COMMAND]
         self._daemon_hb_id = self._ids[DAEMON_HEARTBEAT]
-        self._encoder = self.proto.codecs[ENCODER]
-        self._enc_id = self._encoder.frame_id
+        # ENCODER carries the low bits of SYNC.seq and rig time mod 2^16 us (the DBC's widths;
+        # the daemon's speed estimate unwraps rig time with RIG_TIME_WRAP_US)
+        self._enc_seq_modulus = self.proto.modulus(ENCODER, "seq")
+        self._rig_time_modulus = self.proto.modulus(ENCODER, "rig_time_us")
+        if self._rig_time_modulus != RIG_TIME_WRAP_US:
+            raise ValueError(
+                f"the DBC's ENCODER.rig_time_us wraps at {self._rig_time_modulus} us, "
+                f"the daemon unwraps it at drivers.encoder.RIG_TIME_WRAP_US = {RIG_TIME_WRAP_US}"
+            )
         self._lockstep = settings.plant_clock == "lockstep"
         self._immediate = settings.cycle_mode == "immediate"
         self._reset_state()
@@ -290,9 +291,15 @@ class Emulator:
         if not self._lockstep and not self._immediate and self._pending_sync_u is not None:
             self._u = self._pending_sync_u  # synchronous: COMMAND(n-1) acts at SYNC(n)
             self._pending_sync_u = None
-        rig_time_us = round(self._t_sync * 1e6) % SEQ_MODULUS
-        data = self._encoder.encode(
-            {"count": count, "rig_time_us": rig_time_us, "seq": seq & 0xFF, **status}
+        rig_time_us = round(self._t_sync * 1e6) % self._rig_time_modulus
+        frame = self.proto.message(
+            ENCODER,
+            {
+                "count": count,
+                "rig_time_us": rig_time_us,
+                "seq": seq % self._enc_seq_modulus,
+                **status,
+            },
         )
         if self.on_state is not None:
             record = {
@@ -306,9 +313,7 @@ class Emulator:
             }
             record["plant_time_s"] = self._t_sync
             self.on_state(record)
-        return can.Message(
-            arbitration_id=self._enc_id, is_extended_id=False, dlc=len(data), data=data
-        )
+        return frame
 
     # ---- COMMAND --------------------------------------------------------------------------
 
