@@ -27,7 +27,7 @@ SUBCOMMANDS: dict[str, str] = {
     "report": "plots and step metrics from an MCAP log",
     "design": "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14)",
     "model": "the rig's linear model: transfer function, poles, resonances",
-    "config": "validate a config, print the resolved config or the config reference",
+    "config": "validate a config; list or copy the shipped ones; print the reference or JSON Schema",
     "ctl": "talk to a running daemon over its control socket",
     "dbc": "write the rig DBC for another node id or id base",
     "log": "MCAP log tools: info, recover",

@@ -1,18 +1,21 @@
-"""`hil config check FILE` and `hil config reference`."""
+"""`hil config check FILE`, `list`, `init NAME`, `reference` and `schema`."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import yaml
 
-from hil.config import CONFIG_DIR, ExperimentConfig, config_to_dict, load_config
-from hil.schema import reference_rows
+from hil.commands.common import EXIT_CONFIG
+from hil.config import CONFIG_DIR, SCHEMA_VERSION, ExperimentConfig, config_to_dict, load_config
+from hil.schema import ConfigError, reference_rows
 
+#: the checkout's README (CONFIG_DIR is the top-level configs/ there); absent in a wheel
 README = CONFIG_DIR.parent / "README.md"
-HELP = "validate a config and print it resolved (check), or print the config reference"
+HELP = "validate a config; list or copy the shipped ones; print the reference or JSON Schema"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,6 +32,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--update-readme", action="store_true", help="rewrite the table in README.md in place"
     )
     ref.set_defaults(_run=run_reference)
+    _add_shipped_actions(sub)
+
+
+def _add_shipped_actions(sub) -> None:
+    ls = sub.add_parser("list", help="the shipped configs: name and description")
+    ls.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    ls.set_defaults(_run=run_list)
+    init = sub.add_parser(
+        "init",
+        help="write a shipped config to a file to edit (see `hil config list`)",
+        description="Write the shipped config NAME, comments included, to FILE for you to "
+        "edit; check it with `hil config check FILE`. An existing FILE is kept unless --force.",
+    )
+    init.add_argument("name", metavar="NAME", help="a shipped config, e.g. ma_hori_stable")
+    init.add_argument(
+        "-o", "--output", metavar="FILE", help="where to write (default NAME.yaml; - for stdout)"
+    )
+    init.add_argument("--force", action="store_true", help="overwrite an existing FILE")
+    init.set_defaults(_run=run_init)
+    schema = sub.add_parser(
+        "schema",
+        help="print the config's JSON Schema (for editors)",
+        description="Print the JSON Schema (draft-07) of a config file, generated from the same "
+        "field definitions `hil config check` uses, for editor completion and checks, e.g. "
+        "`# yaml-language-server: $schema=hil-config.schema.json` as a YAML file's first line. "
+        "Cross-field rules are only checked by `hil config check`.",
+    )
+    schema.add_argument("-o", "--output", metavar="FILE", help="write here instead of stdout")
+    schema.set_defaults(_run=run_schema)
 
 
 def run(args: argparse.Namespace) -> int:  # pragma: no cover - subcommands set _run
@@ -74,8 +106,80 @@ def update_readme(readme: Path = README) -> None:
 
 def run_reference(args: argparse.Namespace) -> int:
     if args.update_readme:
+        text = README.read_text(encoding="utf-8") if README.is_file() else ""
+        if START not in text or END not in text:
+            print(
+                f"hil config reference --update-readme: no README.md with the config-reference "
+                f"markers at {README}: this works in a source checkout (pip install -e .), not "
+                f"from an installed wheel; `hil config reference` prints the table",
+                file=sys.stderr,
+            )
+            return EXIT_CONFIG
         update_readme()
         print(f"updated {README}")
     else:
         print(reference_markdown(), end="")
+    return 0
+
+
+def shipped_configs() -> dict[str, Path]:
+    """The shipped configs by name (file stem), sorted."""
+    return {p.stem: p for p in sorted(CONFIG_DIR.glob("*.yaml"))}
+
+
+def _description(path: Path) -> str:
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    return str(data.get("description", "")) if isinstance(data, dict) else ""
+
+
+def run_list(args: argparse.Namespace) -> int:
+    rows = [
+        {"name": name, "description": _description(path), "path": str(path)}
+        for name, path in shipped_configs().items()
+    ]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    width = max((len(r["name"]) for r in rows), default=0)
+    for r in rows:
+        print(f"{r['name']:<{width}}  {r['description']}")
+    return 0
+
+
+def run_init(args: argparse.Namespace) -> int:
+    configs = shipped_configs()
+    name = args.name.removesuffix(".yaml")
+    if name not in configs:
+        raise ConfigError("NAME", args.name, f"not a shipped config (known: {', '.join(configs)})")
+    text = configs[name].read_text(encoding="utf-8")
+    if args.output == "-":
+        print(text, end="")
+        return 0
+    out = Path(args.output or f"{name}.yaml")
+    try:
+        with out.open("w" if args.force else "x", encoding="utf-8") as f:
+            f.write(text)
+    except FileExistsError:
+        print(f"hil config init: {out} exists (--force overwrites it)", file=sys.stderr)
+        return EXIT_CONFIG
+    except OSError as exc:
+        print(f"hil config init: cannot write {out}: {exc.strerror}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(f"wrote {out} (the shipped {name}.yaml); check your edits with: hil config check {out}")
+    return 0
+
+
+def config_json_schema() -> dict:
+    """The JSON Schema of an experiment config file."""
+    from hil.json_schema import json_schema
+
+    return json_schema(ExperimentConfig, f"hil experiment config (schema_version {SCHEMA_VERSION})")
+
+
+def run_schema(args: argparse.Namespace) -> int:
+    text = json.dumps(config_json_schema(), indent=2) + "\n"
+    if args.output:
+        Path(args.output).write_text(text, encoding="utf-8")
+    else:
+        print(text, end="")
     return 0
