@@ -44,6 +44,14 @@ def test_a_bad_config_is_status_2(tmp_path) -> None:
     assert r.returncode == 2 and "cycle_mode" in r.stderr
 
 
+def _default_stop_signals() -> None:
+    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
+    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signals_shut_down_cleanly(tmp_path, sig) -> None:
     stats = tmp_path / "stats.json"
@@ -65,6 +73,7 @@ def test_signals_shut_down_cleanly(tmp_path, sig) -> None:
         ],
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_default_stop_signals,  # the test relies on the signals' defaults in the child
     )
     try:
         line = proc.stderr.readline()

@@ -179,12 +179,12 @@ def files_of(contract: Contract) -> list[Path]:
 
 def violations(contract: Contract, path: Path) -> list[str]:
     rel = path.relative_to(ROOT)
-    found = []
+    found: dict[tuple[int, str], str] = {}  # one line per (line, forbidden module)
     for line, module, src in imports(path):
         hit = next((f for f in contract.forbidden if is_under(module, f)), None)
-        if hit is not None:
-            found.append(f"{rel}:{line}: `{src.strip()}` imports {module} (forbidden: {hit})")
-    return sorted(set(found))
+        if hit is not None and (line, hit) not in found:
+            found[line, hit] = f"{rel}:{line}: `{src}` imports {module} (forbidden: {hit})"
+    return [found[k] for k in sorted(found)]
 
 
 def _cases():

@@ -124,6 +124,20 @@ def test_writer_refuses_append_and_existing_files(tmp_path: Path) -> None:
         MCAPWriter(str(path))
 
 
+def _default_stop_signals() -> None:
+    """In the child, before exec: SIGINT and SIGTERM at their defaults, unblocked.
+
+    A suite run as a background job (``make test &``, ``nohup``) has SIGINT ignored, and
+    exec keeps SIG_IGN (``restore_signals`` does not touch SIGINT): a Python child then
+    never raises KeyboardInterrupt. The test signals the child, so it sets what it relies on.
+    """
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
     """The real `python -m can.logger -f x.mcap` process (virtual bus: no frames, no vcan)."""
     import os
@@ -139,6 +153,7 @@ def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
         stderr=subprocess.STDOUT,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        preexec_fn=_default_stop_signals,  # SIGINT must raise KeyboardInterrupt in the child
     )
     deadline = time.monotonic() + 60
     while not (path.exists() and path.stat().st_size > 0):

@@ -286,6 +286,14 @@ def _cycles_logged(folder: Path) -> bool:
     return False
 
 
+def _default_stop_signals() -> None:
+    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
+    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 def test_sigint_stops_with_mode_0_last_and_a_readable_log(tmp_path):
     """SIGINT to a real `hil sim` process: exit 0, last COMMAND mode 0, a complete MCAP."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -306,6 +314,7 @@ def test_sigint_stops_with_mode_0_last_and_a_readable_log(tmp_path):
         stderr=subprocess.PIPE,
         env=env,
         cwd=ROOT,
+        preexec_fn=_default_stop_signals,  # the test relies on SIGINT's default in the child
     )
     try:
         deadline = time.monotonic() + 60

@@ -255,13 +255,6 @@ def test_a_latched_fault_at_start_is_reset_by_edges_then_faults():
         assert step.state is State.FAULT and step.command.mode == CommandMode.OFF
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="hil/daemon/cycle.py Supervisor._reset_edge: "
-    "`if self._reset_tries > RESET_ATTEMPTS and not reset:` "
-    "sends RESET_ATTEMPTS + 1 edges (4) before FAULT; the rule (module doc 'at most "
-    "RESET_ATTEMPTS edges', docs/daemon.md 'after 3 edges', the reason text) says 3",
-)
 def test_a_latched_fault_gets_exactly_reset_attempts_edges_then_the_next_cycle_faults():
     """RESET_ATTEMPTS edges (0,1 pairs), then the cycle after the last 1 (whose ENCODER shows
     whether it cleared) is FAULT."""
@@ -438,12 +431,6 @@ def test_the_controller_is_stepped_once_per_skipped_deadline_plus_once(path, k):
     assert len({round(o.u_unlimited, 12) for o in outs}) == len(outs)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="hil/daemon/cycle.py Supervisor._control: `speed, drive_sat = out.speed_rad_s, "
-    "out.drive_saturated` steps the skipped deadlines with the NEW measurement's speed; "
-    "docs/daemon.md ('Overrun') and the module doc say 'with the held measurement'",
-)
 def test_skipped_deadlines_are_stepped_with_the_held_measurement_before_the_new_one():
     """docs/daemon.md: after an overrun 'the controller is stepped once per skipped deadline
     with the held measurement', then this cycle's step with this cycle's measurement."""

@@ -28,6 +28,14 @@ from tests.vcan.test_emulator_vcan import BASE_CONFIG, PROTO, Master
 pytestmark = pytest.mark.vcan
 
 
+def _default_stop_signals() -> None:
+    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
+    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 def _capture_command(channel: str, out_path) -> list[str]:
     if shutil.which("candump"):
         return ["candump", channel]  # the default format, as in `candump vcan0 | ...`
@@ -51,7 +59,11 @@ def test_candump_session_decodes_with_the_dbc(vcan_channel, tmp_path) -> None:
     log = tmp_path / "session.log"
     capture_cmd = _capture_command(vcan_channel, log)
     with open(log, "w") as fh:
-        capture = subprocess.Popen(capture_cmd, stdout=fh if capture_cmd[0] == "candump" else None)
+        capture = subprocess.Popen(
+            capture_cmd,
+            stdout=fh if capture_cmd[0] == "candump" else None,
+            preexec_fn=_default_stop_signals,
+        )
     time.sleep(1.0)  # candump is listening before the session starts
     master = Master(vcan_channel)
     emulator = Emulator(settings, make_plant(cfg.rig, cfg.encoder), boot_counter=5)

@@ -70,16 +70,31 @@ class Watcher:
         self.bus.shutdown()
 
 
+def _default_stop_signals() -> None:
+    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
+    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 def start_emulator(config: Path, tmp_path: Path, *args: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "plant_emulator", str(config), "--no-state-log", "-q"]
     cmd += ["--boot-file", str(tmp_path / "boot"), *args]
-    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    return subprocess.Popen(
+        cmd, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_default_stop_signals
+    )
 
 
 def hil_run(config: Path, *args: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "hil", "run", str(config), "--json", "-q", *args]
     return subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        preexec_fn=_default_stop_signals,
     )
 
 

@@ -46,6 +46,14 @@ def write_config(tmp_path: Path, channel: str, **rig) -> Path:
     return path
 
 
+def _default_stop_signals() -> None:
+    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
+    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 class EmulatorProcess:
     """`python -m plant_emulator` (= `hil emulate`) as a real separate process."""
 
@@ -54,7 +62,9 @@ class EmulatorProcess:
         self.boot_file = boot_file or tmp_path / "boot"
         cmd = [sys.executable, "-m", "plant_emulator", str(config), "--no-state-log", "-q"]
         cmd += ["--boot-file", str(self.boot_file), "--stats-json", str(self.stats_path), *args]
-        self.proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        self.proc = subprocess.Popen(
+            cmd, stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=_default_stop_signals
+        )
         self._result: tuple[int, dict, str] | None = None
 
     def stop(self, sig: int = signal.SIGTERM) -> tuple[int, dict, str]:

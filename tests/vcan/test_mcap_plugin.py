@@ -49,6 +49,14 @@ def key(m: can.Message) -> tuple:
     return (m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.dlc, bytes(m.data))
 
 
+def _default_stop_signals() -> None:
+    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
+    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -72,6 +80,7 @@ def test_can_logger_then_can_player_frames_equal(vcan_channel: str, tmp_path: Pa
         stderr=subprocess.STDOUT,
         text=True,
         env=_env(),
+        preexec_fn=_default_stop_signals,  # can.logger stops on KeyboardInterrupt: SIGINT at its default
     )
     try:
         # the .mcap writer puts the header on disk when it opens: then the logger is listening
