@@ -11,14 +11,14 @@ The rules it keeps (docs/design.md, "One control cycle" and "Missed or late data
 
 - States: ``starting`` (mode 0 until a measurement arrives) -> ``running``; a latched rig
   fault at start -> ``resetting``: a fault-reset *edge* (0 then 1, one per cycle) until the
-  fault clears, at most :data:`RESET_ATTEMPTS` edges, then ``fault``. A rig fault while
+  fault clears; still latched after :data:`RESET_ATTEMPTS` edges: ``fault``. A rig fault while
   running is ``fault``. ``fault`` sends mode 0 and is left only by a new supervisor.
 - A missing measurement repeats the last one (speed held) and still gives a command.
   Skipped deadlines and missing measurements in a row count toward
   ``max_missed_cycles``; one more is ``fault``.
-- The controller is stepped once per skipped deadline (held measurement) before this
-  cycle's step, so its operators keep a uniform grid; the drive's saturation bit is fed to
-  it (anti-windup).
+- The controller is stepped once per skipped deadline, on the sample held over those
+  deadlines (the last one before this cycle's), then once on this cycle's, so its operators
+  keep a uniform grid; the drive's saturation bit is fed to it (anti-windup).
 """
 
 from __future__ import annotations
@@ -179,6 +179,7 @@ class Supervisor:
         out = self._out
         events = out.events
         events.clear()
+        held = (self._speed_rad_s, bool(self._held.status & _DRIVE_SATURATED))
         gap = self._measure(n, measurement, skipped, events)
         rig_fault = measurement is not None and bool(measurement.status & _FAULT)
         if rig_fault or gap > self.max_missed or self.state is not State.RUNNING:
@@ -192,7 +193,7 @@ class Supervisor:
         out.command_raw = out.integrator_state = 0.0
         out.rate_limited = False
         if self.state is State.RUNNING:
-            self._control(out, skipped, setpoint)
+            self._control(out, skipped, held, setpoint)
         else:
             out.command = _RESET if reset else OFF
         out.state = self.state
@@ -257,18 +258,21 @@ class Supervisor:
         self._reset_phase += 1
         if reset:
             self._reset_tries += 1
-        if self._reset_tries > RESET_ATTEMPTS and not reset:
+        if self._reset_tries >= RESET_ATTEMPTS and not reset:  # the last edge did not clear it
             self._enter(
                 State.FAULT, f"rig fault does not clear after {RESET_ATTEMPTS} reset edges", events
             )
         return reset and self.state is State.RESETTING
 
-    def _control(self, out: CycleStep, skipped: int, setpoint: float) -> None:
+    def _control(
+        self, out: CycleStep, skipped: int, held: tuple[float, bool], setpoint: float
+    ) -> None:
+        """The controller's step; first one per skipped deadline, on the sample held then."""
         ctrl = self.controller
-        speed, drive_sat = out.speed_rad_s, out.drive_saturated
+        held_speed, held_sat = held
         for _ in range(skipped):  # keep the operators' grid uniform
-            ctrl.step(setpoint, speed, drive_saturated=drive_sat)
-        u = ctrl.step(setpoint, speed, drive_saturated=drive_sat)
+            ctrl.step(setpoint, held_speed, drive_saturated=held_sat)
+        u = ctrl.step(setpoint, out.speed_rad_s, drive_saturated=out.drive_saturated)
         raw = u.u_unlimited
         clamped = self.upper if raw > self.upper else (self.lower if raw < self.lower else raw)
         out.command = Command(u.u, self.command_mode, True, False, u.saturated)
