@@ -149,6 +149,8 @@ REPLAYS = {
         _drop_encoders({30, 31, 77, 78, 79, 80} | set(range(200, 206))),
         "fault",
     ),
+    # a 12-bit counter wraps every 2048 counts (about 32 ms at 50 rad/s): the raw count logged
+    "stable-12bit": (STABLE, {"encoder__counter_bits": 12}, 0.5, None, "finished"),
     "dulf-lost": (DULF, {}, 0.5, _drop_encoders({10, 11, 12, 100, 150, 151}), "finished"),
     # a rig fault (watchdog_tripped + fault) while running
     "stable-rig-fault": (STABLE, {}, 0.5, _trip_at(150, 0b110), "fault"),
@@ -188,6 +190,8 @@ def test_a_runs_measurements_replayed_give_the_same_commands_bit_for_bit(name):
         assert step.command_raw.hex() == float(rec["command_raw"]).hex(), rec["seq"]
         assert step.count_unwrapped == rec["count_unwrapped"], rec["seq"]
         assert step.missed_in_a_row == rec["missed_in_a_row"], rec["seq"]
+        half = 1 << (cfg.encoder.counter_bits - 1)
+        assert -half <= rec["count"] < half, rec["seq"]  # the rig's counter, as it wraps
     assert missing == res.encoder_missing
     assert (missing >= 6) == ("lost" in name)
     # the runs did something: commands moved and (except the faulted ones) the loop ran
@@ -567,9 +571,9 @@ def test_rate_limited_and_command_raw_follow_the_stated_limits():
     ref = build_controller(cfg)
     rig = Counts(cfg, d=0)
     u_prev = 0.0
-    seen = {"rate": 0, "clamp_only": 0, "free": 0}
-    for n in range(120):
-        sp = 50.0 if n < 80 else 0.0  # up to the clamp, then back down
+    seen = {"rate": 0, "clamp_high": 0, "clamp_low": 0, "free": 0}
+    for n in range(300):
+        sp = 50.0 if n < 80 else -50.0  # up to the upper clamp, then down to the lower one
         step = sup.step(n, rig.at(n), skipped=0, setpoint=sp)
         raw = ref.step(sp, 0.0).u_unlimited
         assert close(step.command_raw, raw)
@@ -580,9 +584,9 @@ def test_rate_limited_and_command_raw_follow_the_stated_limits():
         if step.rate_limited:
             seen["rate"] += 1
         elif not close(clamped, step.command_raw):
-            seen["clamp_only"] += 1
+            seen["clamp_high" if clamped == hi else "clamp_low"] += 1
             assert step.command.saturated
         else:
             seen["free"] += 1
         u_prev = step.command.value
-    assert seen["rate"] >= 30 and seen["clamp_only"] >= 5, seen
+    assert seen["rate"] >= 60 and seen["clamp_high"] >= 5 and seen["clamp_low"] >= 5, seen
