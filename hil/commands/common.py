@@ -201,6 +201,16 @@ def print_summary(s: dict, command: str) -> None:
         p(f"  {e}")
 
 
+def emit_summary(s: dict, command: str, *, as_json: bool) -> None:
+    """The summary on stdout: strict JSON for scripts, or the lines for a person."""
+    if as_json:
+        import json
+
+        print(json.dumps(finite(s), indent=1, default=str, allow_nan=False))
+    else:
+        print_summary(s, command)
+
+
 def open_log(args, cfg, duration: float, role: str):
     """The run's sink (ConfigError for a full disk or a bad path) before any bus is opened."""
     from hil.mcapio import NullSink, open_sink

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -14,9 +13,8 @@ from hil.commands.common import (
     add_bus_arguments,
     add_common_arguments,
     checked_duration,
-    finite,
+    emit_summary,
     open_log,
-    print_summary,
     summary,
 )
 from hil.config import load_config
@@ -49,12 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.bus import BusLost, BusOpenError, RigBus, open_bus_from
-    from drivers.protocol import DAEMON_RX, Protocol
+    from drivers.bus import BusOpenError, open_bus_from
+    from drivers.protocol import Protocol
     from hil.daemon.busload import checked_bus_load
-    from hil.daemon.loop import ControlLoop
-    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
-    from hil.mcapio import CONFIG, config_record
 
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
@@ -70,56 +65,57 @@ def run(args: argparse.Namespace) -> int:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
     progress = Progress(f"hil run {Path(args.config).name}", args.quiet or args.json)
-    result = None
-    log = None
-    error = ""
     try:
-        sink.put(
-            CONFIG, config_record(cfg, source=str(args.config)), None if not args.lockstep else 0
-        )
-        bus = RigBus(
-            raw_bus,
-            can_filters=proto.filters(DAEMON_RX),
-            receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
-        )
-        spin_ns = round(cfg.timing.realtime.spin_us * 1e3)
-        clock = SimulatedClock() if args.lockstep else MonotonicClock(spin_ns)
-        with Stopper() as stop:
-            loop = ControlLoop(
-                cfg,
-                bus,
-                clock,
-                sink=sink,
-                duration_s=duration,
-                should_stop=stop,
-                on_progress=progress,
-                protocol=proto,
-                bitrate=bitrate,
-            )
-            if not args.lockstep:
-                rep = apply_realtime(cfg.timing.realtime)
-                for what in rep.applied:
-                    loop.event("info", f"realtime: {what}")
-                for what in rep.warnings:
-                    loop.event("warning", f"realtime: {what}")
-            loop.event("info", f"bus: {raw_bus.channel_info}")
-            try:
-                result = loop.run()
-            except BusLost as exc:
-                result = loop.result
-                error = str(exc)
+        result = _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress)
     finally:
         progress.done()
         res = sink.close()
         log = res if res.path is not None else None
         raw_bus.shutdown()
-    if error:
-        result.state, result.reason = "error", error
     s = summary(
         cfg, result, config_path=str(args.config), log=log, wall_s=time.perf_counter() - wall0
     )
-    if args.json:
-        print(json.dumps(finite(s), indent=1, default=str, allow_nan=False))
-    else:
-        print_summary(s, "run")
+    emit_summary(s, "run", as_json=args.json)
     return 0 if result.state in ("finished", "stopped") else 1
+
+
+def _run_loop(args, cfg, proto, raw_bus, sink, duration: float, bitrate: int, progress):
+    """The loop over the opened bus until it ends; a lost bus is an ``error`` result."""
+    from drivers.bus import BusLost, RigBus
+    from drivers.protocol import DAEMON_RX
+    from hil.daemon.loop import ControlLoop
+    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
+    from hil.mcapio import CONFIG, config_record
+
+    sink.put(CONFIG, config_record(cfg, source=str(args.config)), 0 if args.lockstep else None)
+    bus = RigBus(
+        raw_bus,
+        can_filters=proto.filters(DAEMON_RX),
+        receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
+    )
+    spin_ns = round(cfg.timing.realtime.spin_us * 1e3)
+    clock = SimulatedClock() if args.lockstep else MonotonicClock(spin_ns)
+    with Stopper() as stop:
+        loop = ControlLoop(
+            cfg,
+            bus,
+            clock,
+            sink=sink,
+            duration_s=duration,
+            should_stop=stop,
+            on_progress=progress,
+            protocol=proto,
+            bitrate=bitrate,
+        )
+        if not args.lockstep:
+            rep = apply_realtime(cfg.timing.realtime)
+            for what in rep.applied:
+                loop.event("info", f"realtime: {what}")
+            for what in rep.warnings:
+                loop.event("warning", f"realtime: {what}")
+        loop.event("info", f"bus: {raw_bus.channel_info}")
+        try:
+            return loop.run()
+        except BusLost as exc:
+            loop.result.state, loop.result.reason = "error", str(exc)
+            return loop.result

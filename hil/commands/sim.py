@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -12,9 +11,8 @@ from hil.commands.common import (
     Stopper,
     add_common_arguments,
     checked_duration,
-    finite,
+    emit_summary,
     open_log,
-    print_summary,
     summary,
 )
 from hil.config import DEFAULT_CONFIG, load_config
@@ -81,8 +79,5 @@ def run(args: argparse.Namespace) -> int:
         true_speed=sim.true_speed,
         extra={"emulator": sim.emulator_counters, "seed": args.seed},
     )
-    if args.json:
-        print(json.dumps(finite(s), indent=1, default=str, allow_nan=False))
-    else:
-        print_summary(s, "sim")
+    emit_summary(s, "sim", as_json=args.json)
     return 0 if sim.result.state in ("finished", "stopped") else 1
