@@ -19,12 +19,12 @@ EXIT_NOT_AVAILABLE = 3
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """The python-can bus options (-i/-c/-b/--bus-kwargs), exactly as can.logger has them."""
-    import can.cli
+    """The python-can bus options, as the rig package defines them (one definition)."""
+    from drivers.bus import add_bus_arguments as add
 
-    can.cli.add_bus_arguments(
-        parser, group_title="bus (python-can; overrides the config's bus section)"
-    )
+    add(parser)
+
+
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:

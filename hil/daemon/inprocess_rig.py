@@ -40,6 +40,8 @@ def check_sim_config(cfg) -> EmulatorSettings:
     """Emulator settings for a lockstep sim of ``cfg``; ConfigError for what cannot run."""
     try:
         settings = EmulatorSettings.from_config(cfg, plant_clock="lockstep")
+    except ConfigError:
+        raise  # already names its key and value
     except ValueError as exc:
         raise ConfigError("timing.computation_delay_s", cfg.command_delay_s, str(exc)) from None
     want = MODE_NAMES[CommandMode.from_config(cfg.limits.command_mode)]
