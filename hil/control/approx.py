@@ -23,7 +23,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, signal
 
 
 @dataclass(frozen=True)
@@ -118,6 +117,8 @@ def discretise(
     g: Zpk, period: float, method: str = "tustin", prewarp: float | None = None
 ) -> np.ndarray:
     """Second-order sections (scipy layout [b0 b1 b2 1 a1 a2]) of ``g`` at period T."""
+    from scipy import signal  # design only: running a designed filter needs numpy alone
+
     if period <= 0:
         raise ValueError(f"period must be > 0, got {period}")
     if method == "tustin":
@@ -143,6 +144,8 @@ def _zoh_zpk(g: Zpk, period: float) -> tuple[np.ndarray, np.ndarray, float]:
     (s - z)/(s - p) = 1 + (p - z)/(s - p) as a bidiagonal state space, its exact ZOH, the
     discrete zeros as generalised eigenvalues of the Rosenbrock pencil, poles exp(p T), and
     the gain that keeps the continuous DC gain (ZOH preserves it)."""
+    from scipy import linalg, signal
+
     zs, ps = np.asarray(g.zeros), np.asarray(g.poles)
     if zs.size != ps.size or np.any(np.iscomplex(zs)) or np.any(np.iscomplex(ps)):
         raise ValueError("ZOH here handles biproper approximants with real zeros and poles")
@@ -234,6 +237,8 @@ def exact_response(a: float, w: np.ndarray) -> np.ndarray:
 
 def sos_response(sos: np.ndarray, w: np.ndarray, period: float) -> np.ndarray:
     """Discrete response at z = exp(j w T)."""
+    from scipy import signal
+
     _, h = signal.sosfreqz(sos, worN=np.asarray(w, dtype=float) * period)
     return h
 

@@ -27,7 +27,6 @@ import functools
 import math
 
 import numpy as np
-from scipy.special import gamma, gammaln
 
 #: samples of constant history that :meth:`prime` assumes when the memory is full (L = None)
 PRIME_LENGTH = 1024
@@ -69,6 +68,8 @@ def gl_coefficients_closed(a: float, j: np.ndarray) -> np.ndarray:
 
     Computed through log-gamma, so j may be 10^8 without overflow.
     """
+    from scipy.special import gamma, gammaln  # only the constant-cost fit needs it
+
     j = np.asarray(j, dtype=float)
     return np.exp(gammaln(j - a) - gammaln(j + 1.0)) / gamma(-a)
 
