@@ -1,7 +1,8 @@
 """``hil sim``'s rig: the emulator in the daemon's process, lockstep, and the run that uses it.
 
-Both sides sit on python-can's ``virtual`` interface (one private channel per run), each
-with its own bus object, so every frame is a real ``can.Message`` through python-can. The
+Both sides sit on one in-process channel (:func:`drivers.inprocess.in_process_pair`: two
+``can.BusABC`` ends joined back to back, python-can's ``virtual`` contract without its deep
+copy of every frame), so every frame is a real ``can.Message`` of encoded bytes. The
 rig answers *inside* the daemon's ``send``: :class:`InProcessRig` hands each frame the
 emulator receives to ``Emulator.handle`` at once, so ENCODER(n) is queued before the loop
 looks for it, and nothing waits on a thread or the wall clock. Run twice, the control
@@ -22,6 +23,7 @@ from dataclasses import dataclass
 import can
 
 from drivers.bus import RigBus
+from drivers.inprocess import in_process_pair
 from drivers.protocol import DAEMON_RX, Protocol
 from hil.daemon.busload import checked_bus_load
 from hil.daemon.cycle import CommandMode
@@ -56,7 +58,7 @@ def check_sim_config(cfg) -> EmulatorSettings:
 
 
 class InProcessRig:
-    """The emulator behind a virtual bus, answering inside the daemon's ``send``.
+    """The emulator behind an in-process bus, answering inside the daemon's ``send``.
 
     ``tamper(msg) -> msg | None`` (tests) sees every frame the rig sends: return it, a
     changed frame, or None to drop it (a lost ENCODER, a malformed frame).
@@ -77,8 +79,7 @@ class InProcessRig:
         channel = f"hil-sim-{uuid.uuid4().hex}"
         self._clock = clock
         proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
-        self._daemon_raw = can.Bus(interface="virtual", channel=channel)
-        self._rig_raw = can.Bus(interface="virtual", channel=channel)
+        self._daemon_raw, self._rig_raw = in_process_pair(channel)
         self.daemon = RigBus(self._daemon_raw, can_filters=proto.filters(DAEMON_RX))
         self.plant = make_plant(cfg.rig, cfg.encoder, seed=seed)
         self.emulator = Emulator(

@@ -1,0 +1,82 @@
+"""An in-process CAN channel for lockstep runs: two python-can buses joined back to back.
+
+What one end sends, the other receives, in order, as a new ``can.Message`` with a copy of
+the data bytes: the same contract as python-can's ``virtual`` interface for two buses on
+one channel, without its ``copy.deepcopy`` of every frame (bench/bench_transport.py
+measures both). It serves ``hil sim``, where daemon and emulator share one process and one
+thread; frames still go through the codec as bytes on a ``can.BusABC``.
+
+    daemon_bus, rig_bus = in_process_pair("hil-sim")
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+
+import can
+
+
+class InProcessBus(can.BusABC):
+    """One end of an in-process channel (see :func:`in_process_pair`)."""
+
+    def __init__(self, channel: str, inbox: deque, peer_inbox: deque, ready: threading.Condition):
+        self._inbox = inbox
+        self._peer_inbox = peer_inbox
+        self._ready = ready
+        self.channel_info = f"in-process channel {channel}"
+        self._channel = channel
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_open()
+        copy = can.Message(
+            timestamp=time.time(),
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame,
+            channel=self._channel,
+            dlc=msg.dlc,
+            data=bytes(msg.data),
+            is_fd=msg.is_fd,
+            is_rx=True,
+            bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator,
+            check=False,
+        )
+        with self._ready:
+            self._peer_inbox.append(copy)
+            self._ready.notify_all()
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self._check_open()
+        inbox = self._inbox
+        if inbox:  # the lockstep case: the answer is already queued
+            return inbox.popleft(), False
+        if timeout == 0.0:
+            return None, False
+        with self._ready:
+            self._ready.wait_for(lambda: bool(inbox) or self._is_shutdown, timeout)
+            return (inbox.popleft(), False) if inbox else (None, False)
+
+    def _check_open(self) -> None:
+        if self._is_shutdown:
+            raise can.CanOperationError("the in-process channel is closed")
+
+    def shutdown(self) -> None:
+        with self._ready:
+            super().shutdown()
+            self._ready.notify_all()
+
+
+def in_process_pair(channel: str = "in-process") -> tuple[InProcessBus, InProcessBus]:
+    """Two joined ends: what the first sends, the second receives, and back."""
+    a_inbox: deque[can.Message] = deque()
+    b_inbox: deque[can.Message] = deque()
+    ready = threading.Condition()
+    return (
+        InProcessBus(channel, a_inbox, b_inbox, ready),
+        InProcessBus(channel, b_inbox, a_inbox, ready),
+    )
