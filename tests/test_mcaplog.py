@@ -388,9 +388,44 @@ def test_free_disk_check_refuses_a_run_that_cannot_fit(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="MB free"):
         mcapio.open_sink(tmp_path / "d", FAST, duration_s=1e12)
     assert not (tmp_path / "d").exists() or not any((tmp_path / "d").iterdir())
-    need = mcapio.check_free_space(tmp_path, 60.0)  # fits even a VM's small /tmp
-    assert need == mcapio.expected_log_bytes(60.0)
-    assert mcapio.expected_log_bytes(10, frames=False) < mcapio.expected_log_bytes(10)
+    assert mcapio.check_free_space(tmp_path, 60.0) > 0  # fits even a VM's small /tmp
+
+
+#: The estimate's bytes per cycle may differ from a real log's by this share: compression
+#: varies with content (wall-clock fields differ per run and machine; the DC motor config's
+#: log takes ~300 bytes per cycle where the default's takes ~373), so the constants are a
+#: measurement of the default config, and the factor SPACE_MARGIN covers the rest.
+ESTIMATE_REL_TOL = 0.10
+
+
+@pytest.mark.parametrize("frames", [True, False])
+def test_free_disk_estimate_is_the_bytes_per_cycle_of_a_real_log(
+    tmp_path: Path, capsys, frames: bool
+) -> None:
+    """A 5 s `hil sim` (default config, process writer, zstd): its file size per cycle
+    against the per-cycle slope of ``expected_log_bytes`` (margin taken out)."""
+    import yaml
+
+    from hil.mcapio.sink import SPACE_MARGIN
+
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    data.setdefault("logging", {}).update(frames=frames, writer="process", compression="zstd")
+    config = tmp_path / "c.yaml"
+    config.write_text(yaml.safe_dump(data))
+    args = ("sim", str(config), "--duration", "5", "--json", "-q", "--log-dir", str(tmp_path))
+    r = _hil(capsys, *args)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["log_complete"] and s["log_dropped"] == 0
+    size = Path(s["log"]).stat().st_size
+    measured = size / s["cycles"]
+
+    def expected(duration_s: float) -> int:
+        return mcapio.expected_log_bytes(duration_s, frames=frames)
+
+    est_per_cycle = (expected(10.0) - expected(5.0)) / 5000 / SPACE_MARGIN
+    assert size <= expected(5.0)  # the free-space check asks for at least this log's size
+    assert abs(est_per_cycle - measured) <= ESTIMATE_REL_TOL * measured, (est_per_cycle, measured)
 
 
 def test_disabled_logging_writes_nothing(tmp_path: Path) -> None:
