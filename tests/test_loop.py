@@ -16,7 +16,7 @@ import can
 import pytest
 
 from drivers.bus import RigBus
-from drivers.protocol import DAEMON_RX, RIG_RX, Protocol
+from drivers.protocol import COMMAND, DAEMON_HEARTBEAT, DAEMON_RX, RIG_RX, SYNC, Protocol
 from hil.config import RealtimeConfig, SetpointConfig, config_to_dict, load_config, parse_config
 from hil.daemon.busload import bus_load, check_bus_load, frame_bits
 from hil.daemon.loop import ControlLoop
@@ -61,6 +61,60 @@ def _rt_cfg(**over):
     return parse_config(d)
 
 
+class RecordingEmulator(Emulator):
+    """The emulator, keeping every frame it received as ``(its clock's now, frame)``: what
+    the daemon really sent, seen from the rig (not from the daemon's own log)."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.received: list[tuple[float, can.Message]] = []
+
+    def handle(self, msg, now=None):
+        now = self.clock() if now is None else now
+        self.received.append((now, msg))
+        return super().handle(msg, now)
+
+
+PROTO = Protocol()
+_NAMES = {frame_id: name for name, frame_id in PROTO.ids.items()}
+#: DAEMON_HEARTBEAT.state's value table in drivers/rig.dbc, raw value -> name
+HB_STATES = {v: k for k, v in PROTO.choices(DAEMON_HEARTBEAT, "state").items()}
+
+
+def decoded(received, name: str) -> list[tuple[float, dict]]:
+    """``(rig time, raw values)`` of each ``name`` frame the rig received, in order."""
+    codec = PROTO.codecs[name]
+    return [(t, codec.decode(m.data)) for t, m in received if m.arbitration_id == codec.frame_id]
+
+
+def assert_stopped_safely(emulator: RecordingEmulator, final_state: str = "stopped") -> None:
+    """What the rig received at the end of a run: a mode-0 COMMAND for the last SYNC as the
+    last COMMAND (taken: the drive is off), after a run that drove, then a last heartbeat."""
+    names = [_NAMES.get(m.arbitration_id) for _, m in emulator.received]
+    cmds = decoded(emulator.received, COMMAND)
+    syncs = decoded(emulator.received, SYNC)
+    assert any(v["enable"] == 1 for _, v in cmds), "the run never enabled the drive"
+    last = cmds[-1][1]
+    assert last["mode"] == PROTO.choices(COMMAND, "mode")["off"], last
+    assert last["enable"] == 0 and last["fault_reset"] == 0 and last["value"] == 0.0, last
+    last_cmd = len(names) - 1 - names[::-1].index(COMMAND)
+    last_sync = len(names) - 1 - names[::-1].index(SYNC)
+    assert last_sync < last_cmd and last["seq"] == syncs[-1][1]["seq"], (last, syncs[-1])
+    # the rig took it: a COMMAND whose seq is not the last SYNC's is dropped (drive left on)
+    assert emulator.decoder.malformed.get("unexpected_seq", 0) == 0
+    assert not emulator.enabled
+    hb = decoded(emulator.received, DAEMON_HEARTBEAT)
+    assert names[-1] == DAEMON_HEARTBEAT and HB_STATES[hb[-1][1]["state"]] == final_state
+
+
+def wait_for(condition, timeout_s: float = 30.0, what: str = "condition") -> None:
+    """Poll ``condition()`` until true; fail after ``timeout_s`` (an event wait, not a sleep)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
+        time.sleep(0.001)
+
+
 class EmulatorThread:
     """The emulator's real serve loop on its own virtual bus object, in a thread."""
 
@@ -69,7 +123,7 @@ class EmulatorThread:
         self.bus = RigBus(
             can.Bus(interface="virtual", channel=channel), can_filters=Protocol().filters(RIG_RX)
         )
-        self.emulator = Emulator(
+        self.emulator = RecordingEmulator(
             EmulatorSettings.from_config(cfg), make_plant(cfg.rig, cfg.encoder)
         )
         self.thread = threading.Thread(
@@ -96,9 +150,11 @@ def _run_realtime(cfg, should_stop=None):
         try:
             loop = ControlLoop(cfg, daemon, MonotonicClock(), sink=sink, should_stop=should_stop)
             res = loop.run()
+            sent = daemon.stats["tx"]
+            # the emulator thread has handled every frame the loop sent (the stop COMMAND too)
+            wait_for(lambda: len(emu.emulator.received) >= sent, what="the emulator's receive")
         finally:
             daemon.shutdown()
-        time.sleep(0.05)
     return res, sink, emu.emulator
 
 
@@ -123,6 +179,13 @@ def test_realtime_loop_against_the_emulator_serve_loop():
     )
     assert sink.rec["/hil/stats"][-1]["final"] is True
     assert max(c["speed_rad_s"] for c in cyc) > 10
+    # on the rig's side: mode 0 last, then a final heartbeat `stopped`
+    assert_stopped_safely(emu)
+    # DAEMON_HEARTBEAT at the DBC's period over the run (wall clock: +-1), `enabled` while running
+    hb = decoded(emu.received, DAEMON_HEARTBEAT)[:-1]
+    period = PROTO.cycle_time_s(DAEMON_HEARTBEAT)
+    assert abs(len(hb) - 0.4 / period) <= 1, len(hb)
+    assert {HB_STATES[v["state"]] for _, v in hb[1:]} == {"enabled"}
 
 
 def test_an_overrun_skips_deadlines_without_catch_up():

@@ -245,8 +245,8 @@ class ControlLoop:
         c0 = perf()
         # read
         self.rig.drain()
+        self._last_n = n  # before SYNC(n): a raise after it reached the rig must stop cycle n
         self.rig.start_cycle(n)
-        self._last_n = n
         t_sync = clock.now_ns()
         m = self._read_measurement(n, t_sync)
         t_enc = clock.now_ns() if m is not None else None
