@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from scipy.signal import fftconvolve
-from scipy.special import binom, gamma
+from scipy.special import binom, gamma, gammaln
 
 from bench.bench_control import (
     cc_error,
@@ -73,26 +73,39 @@ def test_full_memory_gl_converges_to_riemann_liouville_first_order(a: float, pow
     assert errs[-1] < 0.02 * abs(_rl(a, power, 1.0))
 
 
+def _constant_sum(a: float, m: int) -> float:
+    """sum_{j=0}^{m} c_j^(a) = (-1)^m binom(a - 1, m) = Gamma(m+1-a)/(Gamma(1-a) Gamma(m+1)),
+    through log-gamma (independent of the recursion and of the operator's dot product)."""
+    return math.exp(gammaln(m + 1 - a) - gammaln(1 - a) - gammaln(m + 1))
+
+
 @pytest.mark.parametrize("a", [0.2, 0.5, 0.8])
 @pytest.mark.parametrize("L", [100, 1000, 10000])
 def test_short_memory_bias_on_constant(a: float, L: int) -> None:
     T = 1e-3
     op = GLOperator(a, T, L)
-    for _ in range(L + 5):
-        y = op.step(1.0)
-    # sum_{j<=L} c_j = Gamma(L+1-a)/(Gamma(1-a) Gamma(L+1)) = L^-a/Gamma(1-a) (1 + O(1/L)):
-    # the short memory keeps a constant bias where the exact D^a of a constant decays to 0
-    predicted = T ** (-a) * L ** (-a) / gamma(1 - a)
-    assert abs(y / predicted - 1) < 1.0 / L
+    ys = [op.step(1.0) for _ in range(L + 5)]
+    # the exact finite sums: T^-a sum_{j<=n} c_j while the memory fills (n < L), then
+    # T^-a sum_{j<=L} c_j for ever: the short memory keeps a constant bias where the exact
+    # D^a of a constant decays to 0. Rounding: L products of O(1) terms that nearly cancel
+    # (the sum is L^-a/Gamma(1-a) of terms up to 1): ~L eps L^a, below 1e-10 here
+    for n in (0, 1, L // 2, L - 1):
+        assert math.isclose(ys[n], T ** (-a) * _constant_sum(a, n), rel_tol=1e-10), n
+    exact = T ** (-a) * _constant_sum(a, L)
+    for y in ys[L:]:
+        assert math.isclose(y, exact, rel_tol=1e-10), (y, exact)
+    # and the asymptote L^-a/Gamma(1-a) it tends to (1 + O(1/L)): far from 0
+    assert abs(exact / (T ** (-a) * L ** (-a) / gamma(1 - a)) - 1) < 1.0 / L
     if L > 1000:
         return  # the full-memory comparison is O(n^2): done for the shorter memories
     full = GLOperator(a, T, None)
     n = 5 * L
     for _ in range(n):
         yf = full.step(1.0)
-    # the full memory keeps decaying like the exact D^a 1 = t^-a/Gamma(1-a), the short one not
-    assert abs(yf / (T ** (-a) * (n - 1) ** (-a) / gamma(1 - a)) - 1) < 1.0 / L
-    assert yf < y * 5 ** (-a) * (1 + 1.0 / L)
+    # the full memory keeps decaying like the exact D^a 1 = t^-a/Gamma(1-a): its n-th
+    # output is the whole sum up to n - 1, below the short memory's bias
+    assert math.isclose(yf, T ** (-a) * _constant_sum(a, n - 1), rel_tol=1e-10)
+    assert yf < exact * 5 ** (-a) * (1 + 1.0 / L)
 
 
 @pytest.mark.parametrize("L", [5, 100, None])
@@ -122,16 +135,17 @@ def test_constant_cost_error_against_gl_same_memory(a: float, L: int, signals) -
     assert op.n_exponentials > 0
     for name, x in signals.items():
         err = cc_error(op, x)
-        # the issue's target: max|y - y_ref| / max|y_ref| <= 1e-4 (a wrong window
-        # correction or fit shows as 1e-2 .. 1)
-        assert err <= 1e-4, (name, err)
+        # the README's claim, max|y - y_ref| / max|y_ref| <= 1e-5 (the issue asked 1e-4;
+        # measured worst 4.7e-6, a = -0.95, L = 1000, the emulator record); a wrong
+        # window correction or fit shows as 1e-2 .. 1
+        assert err <= 1e-5, (name, err)
 
 
 @pytest.mark.parametrize("a", [0.5, -0.95])
 def test_constant_cost_full_memory(a: float, signals) -> None:
     op = ConstantCostOperator(a, 1e-3, None)
     x = signals["chirp"][:8000]
-    assert cc_error(op, x) <= 1e-4
+    assert cc_error(op, x) <= 1e-5  # the README's claim (measured 6.1e-7 at a = -0.95)
 
 
 def test_cost_structure_does_not_grow_with_memory() -> None:
