@@ -107,12 +107,14 @@ def assert_stopped_safely(emulator: RecordingEmulator, final_state: str = "stopp
     assert names[-1] == DAEMON_HEARTBEAT and HB_STATES[hb[-1][1]["state"]] == final_state
 
 
-def wait_for(condition, timeout_s: float = 30.0, what: str = "condition") -> None:
+def wait_for(
+    condition, timeout_s: float = 30.0, what: str = "condition", poll_s: float = 0.001
+) -> None:
     """Poll ``condition()`` until true; fail after ``timeout_s`` (an event wait, not a sleep)."""
     deadline = time.monotonic() + timeout_s
     while not condition():
         assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
-        time.sleep(0.001)
+        time.sleep(poll_s)
 
 
 class EmulatorThread:

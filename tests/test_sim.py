@@ -12,18 +12,19 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import signal as sps
 
+from drivers.protocol import COMMAND, DAEMON_HEARTBEAT, ENCODER, SYNC
 from hil.cli import main
 from hil.config import config_to_dict, load_config, parse_config
 from hil.control.approx import crone1
 from hil.daemon.inprocess_rig import run_sim
 from hil.mcapio import LogReader, is_complete, schema_for, validate
+from tests.test_loop import HB_STATES, PROTO, RecordingEmulator, decoded, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 STABLE = ROOT / "configs" / "ma_hori_stable.yaml"
@@ -85,11 +86,9 @@ def test_two_runs_equal_bit_for_bit(tmp_path, capsys):
         assert len(a[topic]) == len(b[topic]) == 400
     for ra, rb in zip(a["/hil/cycle"], b["/hil/cycle"], strict=True):
         assert {k: ra[k] for k in CONTROL_FIELDS} == {k: rb[k] for k in CONTROL_FIELDS}
-    wall = {"time_s"}  # every plant-state field is control-relevant
+    # every plant-state field is control-relevant (time_s too: plant time in lockstep)
     for ra, rb in zip(a["/plant/state"], b["/plant/state"], strict=True):
-        assert {k: v for k, v in ra.items() if k not in wall} == {
-            k: v for k, v in rb.items() if k not in wall
-        }
+        assert ra == rb
     # the runs did something: the speed left zero and the command moved
     speeds = [r["speed_rad_s"] for r in a["/hil/cycle"]]
     assert max(speeds) > 40
@@ -294,8 +293,10 @@ def _default_stop_signals() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
 
 
-def test_sigint_stops_with_mode_0_last_and_a_readable_log(tmp_path):
-    """SIGINT to a real `hil sim` process: exit 0, last COMMAND mode 0, a complete MCAP."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_with_mode_0_last_and_a_readable_log(tmp_path, sig):
+    """SIGINT or SIGTERM to a real `hil sim` process: exit 0, a complete MCAP whose /can/tx
+    ends with a mode-0 COMMAND for the last SYNC and a last heartbeat `stopped`."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
         [
@@ -317,10 +318,9 @@ def test_sigint_stops_with_mode_0_last_and_a_readable_log(tmp_path):
         preexec_fn=_default_stop_signals,  # the test relies on SIGINT's default in the child
     )
     try:
-        deadline = time.monotonic() + 60
-        while not _cycles_logged(tmp_path) and time.monotonic() < deadline:
-            time.sleep(0.2)  # until the writer has flushed a chunk with loop cycles in it
-        proc.send_signal(signal.SIGINT)
+        # until the writer has flushed a chunk with loop cycles in it
+        wait_for(lambda: _cycles_logged(tmp_path), 60, "logged cycles", poll_s=0.05)
+        proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -331,8 +331,15 @@ def test_sigint_stops_with_mode_0_last_and_a_readable_log(tmp_path):
     (path,) = tmp_path.glob("*.mcap")
     assert is_complete(path)
     by = LogReader(path).by_topic()
-    cmds = [r for r in by["/can/tx"] if r["arbitration_id"] == 0x131]
-    assert cmds[-1]["data"][6] == 0 and cmds[-2]["data"][6] == 1
+    frames = [(r["arbitration_id"], bytes(r["data"])) for r in by["/can/tx"]]
+    cmds = [PROTO.codecs[COMMAND].decode(d) for i, d in frames if i == PROTO.ids[COMMAND]]
+    syncs = [PROTO.codecs[SYNC].decode(d) for i, d in frames if i == PROTO.ids[SYNC]]
+    torque = PROTO.choices(COMMAND, "mode")["torque_nm"]
+    assert cmds[-1]["mode"] == 0 and cmds[-1]["enable"] == 0 and cmds[-2]["mode"] == torque
+    assert cmds[-1]["seq"] == syncs[-1]["seq"]
+    last_id, last_data = frames[-1]
+    assert last_id == PROTO.ids[DAEMON_HEARTBEAT]
+    assert HB_STATES[PROTO.codecs[DAEMON_HEARTBEAT].decode(last_data)["state"]] == "stopped"
     assert len(by["/hil/cycle"]) == s["cycles"]
 
 
@@ -423,3 +430,49 @@ def test_a_rig_fault_while_running_is_a_fault_with_mode_0():
     assert res.state == "fault" and "watchdog_tripped" in res.reason
     assert res.last_seq == 150
     assert k.modes[-1] == (150, 0) and k.modes[-2] == (149, 1)
+
+
+def test_daemon_heartbeats_reach_the_rig_at_the_dbc_period(monkeypatch):
+    """DAEMON_HEARTBEAT every Protocol().cycle_time_s(DAEMON_HEARTBEAT) of (simulated) time,
+    as the rig received them: boot_up while the loop is starting (the first ENCODERs are
+    lost), enabled once running, and a last one `stopped` (`fault` after a FAULT:
+    tests/test_stop_paths.py). States by DAEMON_HEARTBEAT.state's value table in the DBC."""
+    from hil.daemon import inprocess_rig
+
+    emulators = []
+
+    class Emu(RecordingEmulator):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            emulators.append(self)
+
+    monkeypatch.setattr(inprocess_rig, "Emulator", Emu)
+    lost = 250  # ENCODERs lost at the start: cycles 0..249 have no measurement
+    encoders = {"n": 0}
+
+    def tamper(msg):
+        if msg.arbitration_id == PROTO.ids[ENCODER]:
+            encoders["n"] += 1
+            if encoders["n"] <= lost:
+                return None
+        return msg
+
+    duration = 2.0
+    cfg = _cfg(STABLE, timing__max_missed_cycles=1000)
+    T = cfg.timing.period_s
+    res = run_sim(cfg, duration_s=duration, tamper=tamper).result
+    assert res.state == "finished" and res.encoder_missing == lost
+    (emu,) = emulators
+    hb = decoded(emu.received, DAEMON_HEARTBEAT)
+    assert emu.stats["daemon_heartbeats"] == len(hb)
+    *periodic, (_, final) = hb
+    period = PROTO.cycle_time_s(DAEMON_HEARTBEAT)
+    assert abs(len(periodic) - duration / period) <= 1, len(periodic)
+    times = np.array([t for t, _ in periodic])
+    assert times[0] < T and np.abs(np.diff(times) - period).max() < T / 2
+    for t, v in periodic:
+        want = "boot_up" if t < lost * T else "enabled"
+        assert HB_STATES[v["state"]] == want, (t, v)
+    assert {HB_STATES[v["state"]] for _, v in periodic} == {"boot_up", "enabled"}
+    assert HB_STATES[final["state"]] == "stopped"
+    assert emu.received[-1][1].arbitration_id == PROTO.ids[DAEMON_HEARTBEAT]
