@@ -163,8 +163,7 @@ DEMO = (
 def test_readme_ma_hori_stable(stable: Sim) -> None:
     f = figures("README.md", STABLE)
     cfg = stable.cfg
-    check("Kp", cfg.controller.kp, f["kp"])
-    check("drive limit", cfg.rig.drive.limit, f["limit"])
+    assert cfg.controller.kp == float(f["kp"]) and cfg.rig.drive.limit == float(f["limit"])
     overshoot = [s["overshoot_pct"] for s in stable.steps]
     check("smallest overshoot of the steps, %", min(overshoot), f["os_lo"])
     check("largest overshoot of the steps, %", max(overshoot), f["os_hi"])
@@ -202,7 +201,7 @@ def test_readme_cdm_gain_limit_cycles(stable: Sim) -> None:
 def test_readme_ma_hori_paper(paper: Sim) -> None:
     f = figures("README.md", PAPER)
     cfg = paper.cfg
-    check("Kp", cfg.controller.kp, f["kp"])
+    assert cfg.controller.kp == float(f["kp"])
     check("saturated cycles, %", 100 * paper.saturation_share, f["sat"])
     m = cfg.rig.model
     check("2J/T of the rigid body", 2 * (m.jm + m.jg + m.jl) / cfg.timing.period_s, f["kp_max"])
@@ -232,7 +231,7 @@ def test_readme_make_demo_duration() -> None:
     from hil.config import DEFAULT_CONFIG
 
     assert DEFAULT_CONFIG.name == f["config"]
-    check("demo duration, s", load_config(DEFAULT_CONFIG).duration_s, f["duration"])
+    assert load_config(DEFAULT_CONFIG).duration_s == float(f["duration"])  # a config value: exact
 
 
 # --- bus load: docs/daemon.md and docs/design.md ----------------------------------------

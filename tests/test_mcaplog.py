@@ -424,7 +424,7 @@ def test_free_disk_estimate_is_the_bytes_per_cycle_of_a_real_log(
         return mcapio.expected_log_bytes(duration_s, frames=frames)
 
     est_per_cycle = (expected(10.0) - expected(5.0)) / 5000 / SPACE_MARGIN
-    assert size <= expected(5.0)  # the free-space check asks for at least this log's size
+    assert size <= expected(5.0) - expected(0.0)  # covered without the fixed 1 MiB
     assert abs(est_per_cycle - measured) <= ESTIMATE_REL_TOL * measured, (est_per_cycle, measured)
 
 
