@@ -7,11 +7,13 @@ import math
 
 import numpy as np
 import pytest
+import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy import signal
 
 from hil.config import CONFIG_DIR, load_config, parse_config
-from hil.control.approx import crone1, fopi_rational
+from hil.control.approx import crone1, fopi_rational, oustaloup
 from hil.control.base import Controller
 from hil.control.design import dulf_gains
 from hil.control.fopi import REALISATIONS, make_fopi
@@ -127,6 +129,47 @@ def test_non_split_paper_approximant_leaves_the_predicted_error_and_split_remove
     assert abs(100.0 - y_s[-1]) < 1e-3
 
 
+def _continuous_split_fopi_step(g, t: np.ndarray, r: float = 100.0) -> tuple:
+    """The continuous closed loop C(s) = Kp + Ki G(s)/s (G approximating s^(1-alpha)) with
+    K/(tau s + 1), written here as one state space: G as a cascade of first-order sections
+    (s - z)/(s - p) = 1 + (p - z)/(s - p), then the integrator, then the plant. Returns
+    (y, dy/dt) of scipy.signal.lsim's exact (matrix exponential) step response."""
+    kp, ki = 0.0016004, 0.044671
+    zs, ps = np.real(g.zeros), np.real(g.poles)
+    n = ps.size
+    ii, ip = n, n + 1  # integrator, plant
+    a = np.zeros((n + 2, n + 2))
+    b = np.zeros(n + 2)
+    for i in range(n):  # section i's input: e plus the earlier sections' (p - z) x
+        a[i, i] = ps[i]
+        a[i, :i] = ps[:i] - zs[:i]
+        a[i, ip] = -1.0  # e = r - y
+        b[i] = r
+    a[ii, :n] = ki * g.gain * (ps - zs)  # xi' = Ki G e
+    a[ii, ip] = -ki * g.gain
+    b[ii] = ki * g.gain * r
+    a[ip, ii] = K_MOTOR / TAU_MOTOR  # tau y' = -y + K (Kp e + xi)
+    a[ip, ip] = -(1.0 + K_MOTOR * kp) / TAU_MOTOR
+    b[ip] = K_MOTOR * kp * r / TAU_MOTOR
+    c = np.zeros((1, n + 2))
+    c[0, ip] = 1.0
+    sys = signal.StateSpace(a, b[:, None], c, np.zeros((1, 1)))
+    _, y, x = signal.lsim(sys, np.ones(t.size), t)
+    return y, (x @ a.T + b) @ c[0]
+
+
+# the continuous reference of each realisation: the same rational approximant of s^0.05
+# before Tustin; GL and its constant-cost form approximate s^0.05 itself, for which a wide
+# Oustaloup (13 pairs over [1e-3, 1e4] rad/s, beyond the loop's 0.1 .. 100 rad/s and
+# GL's own validity from 1/(L T) = 0.1 rad/s up) stands in
+SPLIT_REFERENCE = {
+    "crone1": lambda: crone1(0.05, 0.3, 30.0, 2),
+    "oustaloup": lambda: oustaloup(0.05, 0.3, 30.0, 2),
+    "gl": lambda: oustaloup(0.05, 1e-3, 1e4, 6),
+    "constant_cost": lambda: oustaloup(0.05, 1e-3, 1e4, 6),
+}
+
+
 @pytest.mark.parametrize("realisation", REALISATIONS)
 def test_split_fopi_has_zero_steady_state_error_for_every_realisation(realisation: str) -> None:
     y, _, _ = dc_motor_loop(
@@ -135,6 +178,21 @@ def test_split_fopi_has_zero_steady_state_error_for_every_realisation(realisatio
     # a true integrator at the end: the error tends to 0 (the GL ones converge slowest:
     # s^0.05 has a t^-1.05 tail)
     assert abs(100.0 - y[-1]) < 0.02
+    # the transient (3 s) against scipy's continuous closed loop. Sampling at T: the
+    # command is held (ZOH, half a period late) and the integrator includes the current
+    # error (backward Euler, a period early), so the discrete loop is the continuous one
+    # displaced in time by less than one period: |y_d - y_c| <= T max|dy_c/dt| (0.60 rad/s;
+    # measured 0.30 at the steepest rise). Once the rise is over (t >= 1 s) what remains is
+    # the O(w T) relative error of Tustin / GL on the slow creep, w ~ 10 rad/s the
+    # crossover: <= 1e-2 of the remaining error (measured 0.04 .. 0.23 %).
+    n = 3000
+    t = np.arange(n) * T
+    yc, dyc = _continuous_split_fopi_step(SPLIT_REFERENCE[realisation](), t)
+    diff = np.abs(y[:n] - yc)
+    assert diff.max() <= T * np.abs(dyc).max(), (diff.max(), T * np.abs(dyc).max())
+    late = t >= 1.0
+    assert diff[late].max() <= 1e-2 * np.abs(100.0 - yc[late]).max(), diff[late].max()
+    assert 0.3 < np.abs(100.0 - yc[late]).max() < 2.0  # the creep is there to compare
 
 
 # -- anti-windup: a saturated step with and without, per family ----------------------------
@@ -322,9 +380,72 @@ def test_any_input_gives_a_finite_limited_command(name, method, data, rate) -> N
         prev = out.u
 
 
+# the documented defaults (README, "hil config reference") of the keys a YAML may omit
+PIDK_DEFAULTS = {"k": 1.0, "memory_length": 100, "realisation": "short_memory_gl"}
+PIDK_OPERATOR = {"short_memory_gl": "GLOperator", "constant_cost": "ConstantCostOperator"}
+FOPI_DEFAULTS = {
+    "realisation": "crone1",
+    "split": True,
+    "approx_order": 2,
+    "band_rad_s": [0.3, 30.0],
+    "discretisation": "tustin",
+    "prewarp_rad_s": None,
+    "memory_length": 10000,
+}
+
+
+def _crone1_by_hand(nu: float, wb: float, wh: float, n: int):
+    """Dulf's first-generation CRONE s^nu (nu >= 0), from the recursive ratios: corners
+    w_i = wb sqrt(eta) (eta alpha)^i, zeros at w_i, poles at alpha w_i, |G(j1)| = 1.
+    Returns G as a function of a complex s."""
+    ratio = wh / wb
+    al, eta = ratio ** (nu / n), ratio ** ((1 - nu) / n)
+    w = [wb * math.sqrt(eta) * (eta * al) ** i for i in range(n)]
+
+    def g0(s: complex) -> complex:
+        return np.prod([(s + wi) / (s + al * wi) for wi in w])
+
+    k = 1.0 / abs(g0(1j))
+    return lambda s: k * g0(s)
+
+
 @pytest.mark.parametrize("path", sorted(CONFIG_DIR.glob("*.yaml")), ids=lambda p: p.name)
 def test_every_shipped_config_builds_a_controller(path) -> None:
+    """The built controller's gains, order, memory, period and limits are the YAML's (read
+    here with yaml.safe_load, not through the config loader; omitted keys: the defaults)."""
+    raw = yaml.safe_load(path.read_text())
+    c, lim = raw["controller"], raw.get("limits", {})
     ctrl = build_controller(load_config(path))
+    law = ctrl.law
+    assert ctrl.period == raw.get("timing", {}).get("period_s", 0.001)
+    assert ctrl.limits.upper == lim.get("output_max", 3.84)
+    assert ctrl.limits.lower == (
+        -ctrl.limits.upper if lim.get("output_min") is None else lim["output_min"]
+    )
+    aw = lim.get("anti_windup", {})
+    assert ctrl.limits.anti_windup == aw.get("method", "back_calculation")
+    assert ctrl.limits.tracking_gain == aw.get("tracking_gain")
+    assert (law.kp, law.ki) == (c["kp"], c["ki"])
+    if c["type"] == "pidk":
+        c = {**PIDK_DEFAULTS, **c}
+        assert law.kd == c["kd"] and law.period == ctrl.period
+        assert not law.p_on_error and not law.d_on_error  # set-point-I
+        op = law.deriv
+        assert type(op).__name__ == PIDK_OPERATOR[c["realisation"]]
+        assert op.a == c["k"] and op.memory == c["memory_length"] and op.period == ctrl.period
+    elif c["type"] == "fopi":
+        c = {**FOPI_DEFAULTS, **c}
+        # the shipped FO-PIs are split CRONE/Tustin; a new config needs its own check here
+        assert (c["realisation"], c["split"], c["discretisation"]) == ("crone1", True, "tustin")
+        assert law.kd == 0.0 and law.p_on_error and law.deriv is None
+        # the s^(1-alpha) stage: Tustin keeps the DC gain G(0) and has feedthrough G(2/T);
+        # both depend on alpha, the order and the band
+        g = _crone1_by_hand(1.0 - c["alpha"], *c["band_rad_s"], c["approx_order"])
+        assert len(law.pre.sos) == math.ceil(c["approx_order"] / 2)
+        assert math.isclose(law.pre.primed_gain, g(0.0).real, rel_tol=1e-9)
+        assert math.isclose(law.pre.feedthrough, g(2.0 / ctrl.period).real, rel_tol=1e-9)
+    else:
+        raise AssertionError(f"no check for controller type {c['type']!r}: add one")
     out = ctrl.step(10.0, 0.0)
     assert math.isfinite(out.u) and not out.fault
 
