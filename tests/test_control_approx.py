@@ -39,6 +39,16 @@ def test_paper_approximant_leaves_the_stated_steady_state_error() -> None:
     # DC gain 0.1488/1.0098 with the plant gain 194: 1/(1 + 194*0.14736) = 3.4 % (docs/papers.md)
     num, den = fopi_rational(0.0016004, 0.044671, crone1(-0.95, 0.3, 30.0, 2))
     dc = num[-1] / den[-1]
+    # the DC gain by hand from the CRONE recursion (docs/papers.md): ratio = wh/wb = 100,
+    # alpha = ratio^(nu/n), eta = ratio^((1-nu)/n), corners w_i = wb sqrt(eta) (eta alpha)^i;
+    # s^-nu has poles at w_i, zeros at alpha w_i, gain for |G(j1)| = 1, so G(0) = k alpha^n
+    nu, n = 0.95, 2
+    al, eta = 100.0 ** (nu / n), 100.0 ** ((1 - nu) / n)
+    w = [0.3 * math.sqrt(eta) * (eta * al) ** i for i in range(n)]
+    k = 1.0 / abs(np.prod([(1j + al * wi) / (1j + wi) for wi in w]))
+    assert math.isclose(dc, 0.0016004 + 0.044671 * k * al**n, rel_tol=1e-12)
+    # the paper's printed approximant: 0.1488/1.0098 = 0.14736, to its 4 digits
+    assert math.isclose(dc, 0.1488 / 1.0098, rel_tol=1e-3)
     assert math.isclose(100.0 / (1.0 + 194.0 * dc), 3.4, abs_tol=0.05)
 
 

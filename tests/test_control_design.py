@@ -25,8 +25,16 @@ def test_dulf_gains_from_the_vector_form() -> None:
     """docs/papers.md, "The FO-PI gains: the sign typos": the vector form gives
     Kp = 0.0016004, Ki = 0.044671 (paper: 0.0016, 0.0447) at w = 3, alpha = 0.95, k = 0.95."""
     kp, ki = dulf_gains(K, TAU, 3.0, 0.95, 0.95)
-    assert abs(kp - 0.0016004) < 5e-8  # half a unit of the 5th significant digit
-    assert abs(ki - 0.044671) < 5e-7
+    # by hand: C(jw) P(jw) = M e^(-j pi/2), M = k/sqrt(1 - k^2), so C(jw) = -j M / P(jw);
+    # with C(jw) = Kp + Ki w^-a (cos(a pi/2) - j sin(a pi/2)), the imaginary part gives Ki
+    # and the real part Kp
+    w, a, k = 3.0, 0.95, 0.95
+    c = -1j * (k / math.sqrt(1 - k * k)) * (1j * w * TAU + 1) / K
+    ki_hand = -c.imag * w**a / math.sin(a * math.pi / 2)
+    kp_hand = c.real - ki_hand * w**-a * math.cos(a * math.pi / 2)
+    assert math.isclose(kp, kp_hand, rel_tol=1e-12) and math.isclose(ki, ki_hand, rel_tol=1e-12)
+    # the paper's printed 0.0016 and 0.0447, to their digits
+    assert round(kp, 4) == 0.0016 and round(ki, 4) == 0.0447
     # and the two conditions hold at w (checked on C(jw) P(jw) directly)
     w = np.array([3.0])
     cp = fopi_response(kp, ki, 0.95)(w)[0] * first_order_plant(K, TAU)(w)[0]
@@ -47,7 +55,8 @@ def test_paper_printed_ki_formula_is_not_what_gives_its_own_numbers() -> None:
 
 def test_kessler_ti_and_its_phase_margin() -> None:
     d = kessler_pi(K, TAU)
-    assert math.isclose(d["ti"], 23.377, abs_tol=5e-4)  # docs/papers.md: Ti = 2 k T
+    assert math.isclose(d["ti"], 2 * K * TAU, rel_tol=1e-12)  # docs/papers.md: Ti = 2 k T
+    assert round(d["ti"], 3) == 23.377  # the value docs/papers.md and the README print
     # L = 1/(2 T s (T s + 1)): |L| = 1 at x = wT with x^2 (1 + x^2) = 1/4, x^2 = (sqrt2 - 1)/2;
     # PM = 90 - atan(x) deg = 65.53 deg (the paper's "65 deg")
     x = math.sqrt((math.sqrt(2) - 1) / 2)
@@ -58,10 +67,14 @@ def test_kessler_ti_and_its_phase_margin() -> None:
 def test_cdm_gains_corrected() -> None:
     """docs/papers.md: eq. (14) on the two-inertia model J_M = Jm + Jg gives Kd = -0.00278
     (paper -0.003), Ki = 72.178, Kp = 0.9754 (paper 0.979)."""
-    d = cdm_pid(0.0007, 0.0034, 0.0029, 198.49)
-    assert abs(d["kd"] - -0.00278) < 5e-6
-    assert abs(d["ki"] - 72.178) < 5e-4
-    assert abs(d["kp"] - 0.9754) < 5e-5
+    jm, jg, jl, ks = 0.0007, 0.0034, 0.0029, 198.49  # Table 1
+    d = cdm_pid(jm, jg, jl, ks)
+    # corrected eq. (14), typed here from docs/papers.md
+    assert math.isclose(d["kp"], 10 * math.sqrt(2) / 11 * math.sqrt(jl * ks), rel_tol=1e-12)
+    assert math.isclose(d["ki"], 4 / 11 * ks, rel_tol=1e-12)
+    assert math.isclose(d["kd"], 5 / 11 * jl - (jm + jg), rel_tol=1e-12)
+    # and the rounded values the docs print
+    assert (round(d["kp"], 4), round(d["ki"], 3), round(d["kd"], 5)) == (0.9754, 72.178, -0.00278)
     assert abs(d["kp"] - 0.979) > 1e-3  # the printed value does not follow from eq. (14)
     # Kd with J_M = Jm alone (the printed "- J_m") would be -0.00018, not the paper's -0.003
     assert abs((5 / 11 * 0.0029 - 0.0007) - -0.00278) > 0.002

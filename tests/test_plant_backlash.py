@@ -191,9 +191,11 @@ def _energy(x: np.ndarray) -> float:
 def test_energy_conserved_without_damping_over_10_s() -> None:
     """Zero input, zero damping, rattling through the gap: energy stays put.
 
-    Each step is an exact flow rounded to ~1e-16, and each edge crossing is located to
-    ~1e-15 of the grid step; stated tolerance: 1e-9 relative over 10 s (10 000 steps and
-    thousands of crossings). Energy is computed here, not by the plant."""
+    Each step is an exact flow, but its matrix exponential is good to ~1e-14 (scipy's expm,
+    plant_emulator/integrate.py), a bias consistent with the drift over 10 000 steps: measured max
+    |dE|/E0 = 1.3e-10 over 10 s and 9 641 crossings (docs/plant.md). The README says
+    "to 1e-10", which that rounds down; stated tolerance 2e-10 (it was 1e-9). Energy is
+    computed here, not by the plant."""
     plant = make_plant(RigConfig(), EncoderParams())
     plant.set_state(motor_speed_rad_s=20.0, gear_speed_rad_s=-5.0, load_speed_rad_s=3.0)
     x = np.array([plant.state()[n] for n in NAMES])
@@ -204,8 +206,8 @@ def test_energy_conserved_without_damping_over_10_s() -> None:
         st = plant.state()
         worst = max(worst, abs(_energy(np.array([st[n] for n in NAMES])) - e0) / e0)
     assert plant.events > 1000  # it really rattles
-    assert abs(plant.energy_j() - e0) / e0 < 1e-9
-    assert worst < 1e-9, worst
+    assert abs(plant.energy_j() - e0) / e0 < 2e-10
+    assert worst < 2e-10, worst
 
 
 def test_energy_only_decreases_with_damping() -> None:
