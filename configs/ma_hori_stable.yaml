@@ -10,7 +10,7 @@
 #     (Jm = 0.0007 kg m^2) sees Kp*T/Jm = 1.4 per sample plus the delay and the
 #     0.785 rad/s encoder quantisation.
 #   Kp = 0.7: settles (5 % in 0.25 s) but a 2 rad/s limit cycle remains.
-#   Kp = 0.5: 50 rad/s step: overshoot 9.6 %, rise 0.077 s, 5 % settling 0.14 s, 2 % 0.33 s
+#   Kp = 0.5: 50 rad/s step: overshoot 9.6 %, rise 0.077 s, 5 % settling 0.14 s, 2 % 0.26 s
 #     (true speed); steady state within +-0.5 rad/s of the setpoint (1.5 rad/s peak to peak,
 #     about two encoder counts per ms), no cycle at the limit after the rise, command std
 #     0.17 Nm (the encoder quantisation times Kp). 100 and back to 50 rad/s alike.
