@@ -227,29 +227,44 @@ def test_full_queue_drops_and_counts_and_never_blocks(tmp_path: Path) -> None:
 
 PRODUCER = textwrap.dedent(
     """
-    import sys, time
+    import mmap, struct, sys, time
     from hil.config import LoggingConfig
     from hil.mcapio import open_sink
     sink = open_sink(sys.argv[1], LoggingConfig(flush_interval_s=float(sys.argv[2])))
+    # the producer's timeline: slot seq holds the log time (epoch ns) of record seq's put
+    timeline_file = open(sys.argv[3], "r+b")
+    timeline = mmap.mmap(timeline_file.fileno(), 0)
+    slots = len(timeline) // 8
     print(sink.path, sink.pid, flush=True)
     seq = 0
     next_t = time.monotonic()
-    while True:
-        sink.put("/hil/cycle", {"seq": seq, "speed_rad_s": seq * 0.1, "setpoint_rad_s": 50.0})
+    while sink.writer_alive():
+        t = time.time_ns()
+        sink.put("/hil/cycle", {"seq": seq, "speed_rad_s": seq * 0.1, "setpoint_rad_s": 50.0}, t)
         sink.put("/can/tx", {"arbitration_id": 0x131, "is_extended_id": False, "dlc": 8,
-                             "data": [seq & 255] * 8, "direction": "tx"})
+                             "data": [seq & 255] * 8, "direction": "tx"}, t)
+        struct.pack_into("<q", timeline, 8 * (seq % slots), t)
         if seq % 100 == 0:
             print(seq, flush=True)
         seq += 1
         next_t += 0.001
         time.sleep(max(0.0, next_t - time.monotonic()))
+    print("writer dead", seq, flush=True)
+    result = sink.close()
+    print("closed", result.complete, result.error.replace(" ", "_") or "-", flush=True)
     """
 )
+#: the timeline's slots: 200 s at 1 kHz, far more than a test runs
+TIMELINE_SLOTS = 200_000
 
 
-def _start_producer(tmp_path: Path, flush_s: float) -> tuple[subprocess.Popen, Path, int]:
+def _start_producer(tmp_path: Path, flush_s: float) -> tuple[subprocess.Popen, Path, int, Path]:
+    """The producer, once it has put about a second of records; its path, writer pid and
+    timeline file (:func:`_put_times`)."""
+    timeline = tmp_path / "timeline.bin"
+    timeline.write_bytes(bytes(8 * TIMELINE_SLOTS))
     proc = subprocess.Popen(
-        [sys.executable, "-c", PRODUCER, str(tmp_path), str(flush_s)],
+        [sys.executable, "-c", PRODUCER, str(tmp_path), str(flush_s), str(timeline)],
         stdout=subprocess.PIPE,
         text=True,
         start_new_session=True,
@@ -257,7 +272,65 @@ def _start_producer(tmp_path: Path, flush_s: float) -> tuple[subprocess.Popen, P
     path, writer_pid = proc.stdout.readline().split()
     while int(proc.stdout.readline()) < 1000:  # about a second of records
         pass
-    return proc, Path(path), int(writer_pid)
+    return proc, Path(path), int(writer_pid), timeline
+
+
+def _put_times(timeline: Path) -> np.ndarray:
+    """Log times (epoch ns) of the records the producer put, by seq."""
+    t = np.frombuffer(timeline.read_bytes(), "<i8")
+    return t[: np.flatnonzero(t)[-1] + 1]
+
+
+#: What a SIGKILL may lose beyond the flush interval when the writer gets a CPU: its
+#: wake-up (IDLE_S = 5 ms), a chunk's serialisation and write. Time the writer (or this
+#: test's poller) spent runnable but waiting for a CPU (a loaded machine) is measured
+#: (/proc/PID/schedstat) and added to the bound, not guessed into the margin.
+FLUSH_MARGIN_S = 0.05
+
+
+def _run_delay_s(pid: int) -> float:
+    """Time ``pid`` spent runnable waiting for a CPU so far (/proc/PID/schedstat), s."""
+    return int(Path(f"/proc/{pid}/schedstat").read_text().split()[1]) / 1e9
+
+
+def _waited_s(writer_pid: int) -> float:
+    """The writer's and this process's CPU wait so far, s."""
+    return _run_delay_s(writer_pid) + _run_delay_s(os.getpid())
+
+
+def _flushes(
+    path: Path, writer_pid: int, count: int, flush_s: float, timeout_s: float = 30.0
+) -> list[tuple[float, float]]:
+    """``(monotonic time, _waited_s)`` at ``count`` growths of the file (each a chunk the
+    writer flushed: nothing else grows it while the producer runs)."""
+    seen: list[tuple[float, float]] = []
+    size = path.stat().st_size
+    deadline = time.monotonic() + timeout_s
+    while len(seen) < count:
+        assert time.monotonic() < deadline, f"the log grew {len(seen)} times in {timeout_s} s"
+        now_size = path.stat().st_size
+        if now_size != size:
+            now = time.monotonic()
+            if not seen or now - seen[-1][0] > flush_s / 4:  # one flush may take two writes
+                seen.append((now, _waited_s(writer_pid)))
+            size = now_size
+        time.sleep(0.0005)
+    return seen
+
+
+def _kill_after_a_flush(path: Path, writer_pid: int, flush_s: float, phase: float) -> float:
+    """Return at ``phase`` flush intervals after a flush of the writer (the moment the caller
+    kills at) with the CPU wait since the flush before it (added to the loss bound). The
+    flush times are the poller's view of the file's growth: a poller stalled on a busy disk
+    sees them late, so the spacing is not asserted, only the loss at the kill."""
+    seen = _flushes(path, writer_pid, 3, flush_s)
+    time.sleep(max(0.0, seen[-1][0] + phase * flush_s - time.monotonic()))
+    return _waited_s(writer_pid) - seen[-2][1]
+
+
+def _last_on_disk(path: Path) -> int:
+    with open(path, "rb") as f:
+        return max(m.log_time for _s, _c, m in make_reader(f).iter_messages())
 
 
 def _gone(pid: int) -> bool:
@@ -271,9 +344,13 @@ def _gone(pid: int) -> bool:
 def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    flush_s = 0.1  # the rest of the 0.5 s budget absorbs a loaded machine's scheduling delays
-    proc, path, writer_pid = _start_producer(tmp_path, flush_s)
-    t_kill = time.time_ns()
+    """Both processes SIGKILLed just before the writer's next flush is due (the most a kill
+    can lose): what reached disk ends at most the flush interval + FLUSH_MARGIN_S (+ the
+    CPU wait measured) before the last record the producer put (its own timeline: a producer
+    descheduled on a loaded machine puts nothing, which is no loss of the log)."""
+    flush_s = 0.1
+    proc, path, writer_pid, timeline = _start_producer(tmp_path, flush_s)
+    waited = _kill_after_a_flush(path, writer_pid, flush_s, 0.95)
     os.killpg(proc.pid, signal.SIGKILL)  # the daemon's process group: producer and writer
     proc.wait(timeout=10)
     deadline = time.monotonic() + 10
@@ -291,10 +368,14 @@ def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(
     seqs = [rec["seq"] for rec in raw["/hil/cycle"]]
     assert seqs == list(range(len(seqs))) and len(seqs) >= 500
     assert len(raw["/can/tx"]) in (len(seqs), len(seqs) - 1)
-    with open(out, "rb") as f:
-        last = max(m.log_time for _s, _c, m in make_reader(f).iter_messages())
-    lost_s = (t_kill - last) / 1e9
-    assert lost_s <= 0.5, f"lost {lost_s:.3f} s of records with a {flush_s} s flush interval"
+    put = _put_times(timeline)
+    last = _last_on_disk(out)
+    assert last == put[seqs[-1]]  # the log times are the producer's
+    lost_s = (put[-1] - last) / 1e9
+    assert lost_s <= flush_s + FLUSH_MARGIN_S + waited, (
+        f"lost {lost_s:.3f} s of records with a {flush_s} s flush interval "
+        f"(CPU wait {waited:.3f} s)"
+    )
     assert "hil.recovered" in {m.name for m in meta}
     # the project's reader opens the killed file itself through the same path
     assert [r["seq"] for r in mcapio.read_records(path, "/hil/cycle")] == seqs
@@ -302,8 +383,42 @@ def test_sigkill_of_producer_and_writer_loses_at_most_the_flush_interval(
     assert list(plant_like) == seqs and plant_like[seqs[-1]]["speed_rad_s"] == seqs[-1] * 0.1
 
 
+def test_sigkill_of_the_writer_alone_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
+    """The writer SIGKILLed alone, 1.7 intervals after a flush (a flush interval twice as long
+    would have lost more than the bound here): the producer sees writer_alive() False and
+    its close() reports an unfinished file; what reached disk ends at most the flush interval
+    + FLUSH_MARGIN_S (+ the CPU wait measured) before the kill, and the file recovers."""
+    flush_s = 0.1
+    proc, path, writer_pid, timeline = _start_producer(tmp_path, flush_s)
+    waited = _kill_after_a_flush(path, writer_pid, flush_s, 1.7)
+    t_kill = time.time_ns()
+    os.kill(writer_pid, signal.SIGKILL)
+    out, _ = proc.communicate(timeout=60)  # the producer notices, closes and exits
+    assert proc.returncode == 0
+    dead = next(line for line in out.splitlines() if line.startswith("writer dead"))
+    closed = out.splitlines()[-1].split()
+    assert closed[:2] == ["closed", "False"] and "exited" in closed[2], out[-300:]
+    assert not mcapio.is_complete(path)
+    report = mcapio.recover(path)
+    assert not report.complete
+    recovered = mcapio.recovered_path(path)
+    assert mcapio.is_complete(recovered)
+    seqs = [r["seq"] for r in mcapio.read_records(recovered, "/hil/cycle")]
+    assert seqs == list(range(len(seqs))) and len(seqs) >= 1000
+    assert seqs[-1] < int(dead.split()[2])
+    put = _put_times(timeline)
+    before_kill = put[put <= t_kill]
+    last = _last_on_disk(recovered)
+    assert last == put[seqs[-1]]
+    lost_s = (before_kill.max() - last) / 1e9
+    assert lost_s <= flush_s + FLUSH_MARGIN_S + waited, (
+        f"lost {lost_s:.3f} s of records with a {flush_s} s flush interval "
+        f"(CPU wait {waited:.3f} s)"
+    )
+
+
 def test_writer_finishes_the_file_when_the_producer_is_killed(tmp_path: Path) -> None:
-    proc, path, writer_pid = _start_producer(tmp_path, 0.5)
+    proc, path, writer_pid, _ = _start_producer(tmp_path, 0.5)
     proc.send_signal(signal.SIGKILL)  # the producer only: the writer sees its socket close
     proc.wait(timeout=10)
     deadline = time.monotonic() + 30
@@ -323,10 +438,9 @@ def test_close_after_the_writer_was_killed_reports_an_unfinished_file(tmp_path: 
     for i in range(200):
         sink.put("/hil/cycle", cycle(i))
     deadline = time.monotonic() + 60
-    while sink.queued:
+    while len(mcapio.read_records(sink.path, "/hil/cycle")) < 200:  # flushed: on disk
         assert time.monotonic() < deadline
         time.sleep(0.01)
-    time.sleep(0.3)  # > flush interval: the chunk is on disk
     os.kill(sink.pid, signal.SIGKILL)
     result = sink.close()
     assert not result.complete and result.error
