@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-host test-vcan lint bench venv clean
+.PHONY: demo test test-host test-vcan lint bench venv clean mutation
 
 venv: $(STAMP)
 
@@ -35,6 +35,19 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all
+
+# Mutation testing (docs/testing.md), not part of `make test`: mutmut from the `mutation` extra,
+# each module against its own tests on a copy of the tree outside the checkout; the table goes
+# to .mutation/report.md, the survivors' diffs to .mutation/survivors.md. GROUPS=protocol cycle
+# runs some groups only (`$(PY) scripts/mutation.py --list`).
+MUTATION_STAMP := $(VENV)/.mutation-installed
+
+$(MUTATION_STAMP): $(STAMP) pyproject.toml
+	$(PY) -m pip install --quiet -e '.[test,mutation]'
+	touch $(MUTATION_STAMP)
+
+mutation: $(MUTATION_STAMP)
+	$(PY) scripts/mutation.py $(GROUPS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .vcan-reports

@@ -1,0 +1,320 @@
+"""Mutation testing of the numeric and protocol core with mutmut, module by module (`make mutation`).
+
+Each group (a set of source files and the test files that guard them) runs on its own fresh copy
+of the tree in a scratch folder outside the checkout, so neither the source files nor the
+checkout's mutmut state are ever touched: mutmut writes its mutants and its state under the
+copy's `mutants/` folder. Its configuration is written into the copy's `setup.cfg` (the
+checkout's pyproject.toml has no `[tool.mutmut]` table, so mutmut reads setup.cfg).
+
+One worker (`--max-children 1`): the machine has two shared cores. The table (one row per
+source file) goes to stdout and to `.mutation/report.md`; every surviving mutant's diff goes
+to `.mutation/survivors.md`, for docs/testing.md to explain or a test to kill.
+
+    python scripts/mutation.py                # every group
+    python scripts/mutation.py protocol cycle # some groups
+    python scripts/mutation.py --list
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Group:
+    name: str
+    sources: tuple[str, ...]  # mutated files (globs relative to the root)
+    tests: tuple[str, ...]  # test files (globs relative to the root)
+
+
+# Each module against its own tests (and the tests/test_mutants_*.py added for its survivors).
+GROUPS = (
+    Group(
+        "protocol",
+        ("drivers/protocol.py",),
+        ("tests/test_drivers_protocol.py", "tests/test_mutants_protocol.py"),
+    ),
+    Group(
+        "cycle",
+        ("hil/daemon/cycle.py",),
+        ("tests/test_supervisor.py", "tests/test_mutants_cycle.py"),
+    ),
+    Group(
+        "control",
+        ("hil/control/*.py",),
+        ("tests/test_control_*.py", "tests/test_mutants_control*.py"),
+    ),
+    Group(
+        "plant",
+        ("plant_emulator/models.py", "plant_emulator/integrate.py"),
+        ("tests/test_plant_*.py", "tests/test_mutants_plant*.py"),
+    ),
+)
+
+# The packages the tests import (copied whole into mutants/, only the sources above mutated),
+# and the other files tests read from the tree.
+PACKAGES = ("hil", "drivers", "plant_emulator")
+ALSO_COPY = ("configs", "docs", "bench", "README.md")
+EXCLUDE = {
+    ".venv",
+    ".git",
+    "mutants",
+    ".mutation",
+    "logs",
+    ".pytest_cache",
+    ".ruff_cache",
+    ".hypothesis",
+    "__pycache__",
+    ".vcan-reports",
+    "build",
+    "dist",
+}
+
+# mutmut's statuses, folded into the table's columns.
+KILLED = {"killed", "caught by type check"}
+TIMEOUT = {"timeout"}
+SURVIVED = {"survived"}
+UNCOVERED = {"no tests"}
+
+
+def _copy_tree(dest: Path) -> None:
+    if dest.exists():
+        shutil.rmtree(dest)
+
+    def ignore(folder: str, names: list[str]) -> set[str]:
+        return {n for n in names if n in EXCLUDE or n.endswith(".egg-info")}
+
+    shutil.copytree(ROOT, dest, ignore=ignore, symlinks=True)
+
+
+def _expand(patterns: tuple[str, ...]) -> list[str]:
+    out: list[str] = []
+    for pattern in patterns:
+        out += sorted(str(p.relative_to(ROOT)) for p in ROOT.glob(pattern))
+    return out
+
+
+def _setup_cfg(group: Group, tests: list[str]) -> str:
+    def lines(items) -> str:
+        return "".join(f"\n    {x}" for x in items)
+
+    return (
+        "[mutmut]\n"
+        f"source_paths ={lines(PACKAGES)}\n"
+        f"only_mutate ={lines(group.sources)}\n"
+        f"pytest_add_cli_args_test_selection ={lines(tests)}\n"
+        "pytest_add_cli_args =\n    -p\n    no:cacheprovider\n    -q\n"
+        f"also_copy ={lines(ALSO_COPY)}\n"
+        "use_git_change_detection = false\n"
+    )
+
+
+def _mutmut(work: Path, *args: str, log=None) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).parent / "mutmut"
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", HYPOTHESIS_PROFILE="default")
+    return subprocess.run(
+        [str(exe), *args],
+        cwd=work,
+        env=env,
+        text=True,
+        stdout=log or subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        check=False,
+    )
+
+
+_RESULT = re.compile(r"^\s+(\S+): (.+)$")
+
+
+def _statuses(work: Path) -> dict[str, str]:
+    res = _mutmut(work, "results", "--all", "true")
+    out = {}
+    for line in res.stdout.splitlines():
+        m = _RESULT.match(line)
+        if m:
+            out[m.group(1)] = m.group(2).strip()
+    return out
+
+
+_SEP = "\x1e"
+_SHOW = """
+import sys
+from mutmut.mutation.diff_apply import find_mutant
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+for name in sys.stdin.read().split():
+    print(name, get_diff_for_mutant(name, path=find_mutant(name).path), sep="\\n", end="%s")
+"""
+
+
+def _diffs(work: Path, mutants: list[str]) -> dict[str, str]:
+    """Every mutant's diff, from one process (`mutmut show` per mutant costs a second each)."""
+    if not mutants:
+        return {}
+    res = subprocess.run(
+        [sys.executable, "-c", _SHOW % _SEP],
+        cwd=work,
+        input=" ".join(mutants),
+        text=True,
+        capture_output=True,
+        check=False,
+    )
+    out = {}
+    for chunk in res.stdout.split(_SEP):
+        name, _, diff = chunk.strip("\n").partition("\n")
+        if name:
+            out[name] = diff
+    return out
+
+
+def _module_of(mutant: str) -> str:
+    # "drivers.protocol.x_encode__mutmut_3" or "hil.control.base.xǁPidǁstep__mutmut_1"
+    head = mutant.split("__mutmut_")[0]
+    parts = head.split(".")
+    while parts and (parts[-1].startswith("x_") or parts[-1].startswith("xǁ")):
+        parts.pop()
+    return ".".join(parts)
+
+
+def run_group(group: Group, scratch: Path, outdir: Path) -> tuple[list[dict], list[tuple]]:
+    work = scratch / group.name
+    _copy_tree(work)
+    tests = _expand(group.tests)
+    (work / "setup.cfg").write_text(_setup_cfg(group, tests))
+    log_path = outdir / f"{group.name}.log"
+    t0 = time.monotonic()
+    with open(log_path, "w") as log:
+        res = _mutmut(work, "run", "--max-children", "1", log=log)
+    seconds = time.monotonic() - t0
+    if res.returncode != 0:
+        print(f"[{group.name}] mutmut run exited {res.returncode}; see {log_path}", file=sys.stderr)
+    statuses = _statuses(work)
+    by_module: dict[str, Counter] = {}
+    survivors = []
+    for mutant, status in sorted(statuses.items()):
+        mod = _module_of(mutant)
+        by_module.setdefault(mod, Counter())[status] += 1
+        if status not in KILLED | TIMEOUT:
+            survivors.append((mod, mutant, status))
+    diffs = _diffs(work, [m for _, m, _ in survivors])
+    survivors = [(mod, m, st, diffs.get(m, "")) for mod, m, st in survivors]
+    rows = []
+    for mod, c in sorted(by_module.items()):
+        total = sum(c.values())
+        killed = sum(c[s] for s in KILLED)
+        timeout = sum(c[s] for s in TIMEOUT)
+        uncovered = sum(c[s] for s in UNCOVERED)
+        other = total - killed - timeout - uncovered - sum(c[s] for s in SURVIVED)
+        rows.append(
+            dict(
+                group=group.name,
+                module=mod,
+                mutants=total,
+                killed=killed,
+                survived=total - killed - timeout,
+                timeout=timeout,
+                uncovered=uncovered,
+                other=other,
+                score=(killed + timeout) / total if total else float("nan"),
+                seconds=seconds / max(1, len(by_module)),
+            )
+        )
+    print(f"[{group.name}] {len(statuses)} mutants in {seconds:.0f} s", flush=True)
+    return rows, survivors
+
+
+def _machine() -> str:
+    load = os.getloadavg()
+    return (
+        f"{os.cpu_count()} cores, kernel {platform.release()}, Python "
+        f"{platform.python_version()}, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+    )
+
+
+def _table(rows: list[dict]) -> str:
+    head = (
+        "| module | mutants | killed | survived | timeout | score | (survived: no test ran) |\n"
+        "|---|---:|---:|---:|---:|---:|---:|\n"
+    )
+    body = "".join(
+        f"| {r['module']} | {r['mutants']} | {r['killed']} | {r['survived']} | {r['timeout']} "
+        f"| {100 * r['score']:.1f} % | {r['uncovered']} |\n"
+        for r in rows
+    )
+    tot = {
+        k: sum(r[k] for r in rows)
+        for k in ("mutants", "killed", "survived", "timeout", "uncovered")
+    }
+    score = (tot["killed"] + tot["timeout"]) / tot["mutants"] if tot["mutants"] else float("nan")
+    body += (
+        f"| **all** | {tot['mutants']} | {tot['killed']} | {tot['survived']} | "
+        f"{tot['timeout']} | {100 * score:.1f} % | {tot['uncovered']} |\n"
+    )
+    return head + body
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("groups", nargs="*", help="groups to run (default: all)")
+    p.add_argument("--list", action="store_true", help="list the groups and exit")
+    p.add_argument(
+        "--scratch",
+        type=Path,
+        default=Path(tempfile.gettempdir()) / "hil-mutation",
+        help="where the copies of the tree go (default: %(default)s)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=ROOT / ".mutation", help="report folder (default: .mutation/)"
+    )
+    a = p.parse_args(argv)
+    if a.list:
+        for g in GROUPS:
+            print(f"{g.name}: {' '.join(_expand(g.sources))} <- {' '.join(_expand(g.tests))}")
+        return 0
+    chosen = [g for g in GROUPS if not a.groups or g.name in a.groups]
+    unknown = set(a.groups) - {g.name for g in GROUPS}
+    if unknown:
+        p.error(f"unknown group(s): {', '.join(sorted(unknown))}")
+    scratch = a.scratch.resolve()
+    if scratch == ROOT or ROOT in scratch.parents:
+        p.error("--scratch must be outside the checkout")
+    a.out.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    rows, survivors = [], []
+    for g in chosen:
+        r, s = run_group(g, scratch, a.out)
+        rows += r
+        survivors += s
+    total = time.monotonic() - started
+    table = _table(rows)
+    stamp = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
+    report = (
+        f"# Mutation score ({stamp})\n\nmutmut, groups {', '.join(g.name for g in chosen)}, "
+        f"{total / 60:.1f} min; {_machine()}\n\n{table}"
+    )
+    (a.out / "report.md").write_text(report)
+    with open(a.out / "survivors.md", "w") as f:
+        f.write(f"# Surviving mutants ({stamp})\n\n")
+        for _mod, mutant, status, diff in survivors:
+            f.write(f"## {mutant} ({status})\n\n```diff\n{diff.strip()}\n```\n\n")
+    print()
+    print(report)
+    print(f"survivors' diffs: {a.out / 'survivors.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
