@@ -38,6 +38,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if Path(str(item.fspath)).is_relative_to(Path(__file__).parent):
             item.add_marker(pytest.mark.vcan)
+            item.add_marker(pytest.mark.timeout(6 * 300))  # the VM is ~6x slower than a host
 
 
 @pytest.fixture(scope="session")
