@@ -25,8 +25,6 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     add(parser)
 
 
-
-
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Options `hil sim` and `hil run` share."""
     parser.add_argument(
