@@ -30,6 +30,7 @@ test-vcan: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(MAKE) --no-print-directory test-host
 	$(MAKE) --no-print-directory test-vcan
 
