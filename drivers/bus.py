@@ -168,6 +168,10 @@ def open_bus_from(bus_cfg: Any, namespace: argparse.Namespace | None = None) -> 
     )
 
 
+#: frames a single recv skips (foreign, error) before it returns None to its caller
+MAX_SKIPPED_PER_RECV = 10_000
+
+
 def _is_socketcan(bus: can.BusABC) -> bool:
     sock = getattr(bus, "socket", None)
     return isinstance(sock, socket.socket) and sock.family == getattr(socket, "AF_CAN", 29)
@@ -196,8 +200,11 @@ class RigBus:
         self.kernel_drop_counter = False
         self._last_drops = 0
         self._sock: socket.socket | None = None
-        if can_filters is not None:
-            bus.set_filters(can_filters)
+        self._filters = tuple(
+            (f["can_id"], f["can_mask"], f.get("extended")) for f in can_filters or ()
+        )
+        if can_filters is not None and _is_socketcan(bus):
+            bus.set_filters(can_filters)  # in the kernel; elsewhere here (see recv)
         if _is_socketcan(bus):
             self._sock = bus.socket  # type: ignore[attr-defined]
             self._setup_socket(receive_buffer_bytes)
@@ -232,22 +239,38 @@ class RigBus:
     # ---- receive -------------------------------------------------------------------------
 
     def recv(self, timeout: float | None) -> can.Message | None:
-        """The next data frame within ``timeout`` s, or None. Raises :class:`BusLost`."""
+        """The next data frame of ours within ``timeout`` s, or None. Raises :class:`BusLost`.
+
+        Foreign frames (other ids, extended ids) and error frames are counted and skipped,
+        and the frames queued behind them are still read: a poll (``timeout`` 0) returns
+        None only once the queue is empty, so foreign traffic never hides our frame.
+        """
         deadline = None if timeout is None else time.monotonic() + timeout
         remaining = timeout
-        while True:
+        for _ in range(MAX_SKIPPED_PER_RECV):
             msg = self._recv_one(remaining)
             if msg is None:
                 return None
             if msg.is_error_frame:
                 self._on_error_frame(msg)
-            elif self._sock is None or self.kernel_filtered or self.bus._matches_filters(msg):
+            elif self.kernel_filtered or self._ours(msg):
                 self.stats["rx"] += 1
                 return msg
+            else:
+                self.stats["foreign"] += 1
             if deadline is not None:
                 remaining = max(0.0, deadline - time.monotonic())
-                if remaining == 0.0:
-                    return None
+        return None  # a flood: the caller gets its turn back
+
+    def _ours(self, msg: can.Message) -> bool:
+        """The receive filters (python-can's semantics), applied here unless in the kernel."""
+        if not self._filters:
+            return True
+        ident, extended = msg.arbitration_id, msg.is_extended_id
+        return any(
+            (ident & mask) == (can_id & mask) and (ext is None or ext == extended)
+            for can_id, mask, ext in self._filters
+        )
 
     def _recv_one(self, timeout: float | None) -> can.Message | None:
         if self._sock is None:
