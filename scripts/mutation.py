@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import json
 import os
 import platform
 import re
@@ -39,6 +40,7 @@ class Group:
     name: str
     sources: tuple[str, ...]  # mutated files (globs relative to the root)
     tests: tuple[str, ...]  # test files (globs relative to the root)
+    deselect: tuple[str, ...] = ()  # test ids left out of the mutation run (docs/testing.md)
 
 
 # Each module against its own tests (and the tests/test_mutants_*.py added for its survivors).
@@ -57,6 +59,13 @@ GROUPS = (
         "control",
         ("hil/control/*.py",),
         ("tests/test_control_*.py", "tests/test_mutants_control*.py"),
+        # the L = 10 000 half of a memory-length sweep: 6 s of the 23-28 s every surviving
+        # mutant of the constant-cost operator would run; L = 1000 runs the same code
+        tuple(
+            f"tests/test_control_fractional.py::test_constant_cost_error_against_gl_same_memory"
+            f"[10000-{a}]"
+            for a in ("0.2", "0.5", "0.8", "-0.95")
+        ),
     ),
     Group(
         "plant",
@@ -117,7 +126,9 @@ def _setup_cfg(group: Group, tests: list[str]) -> str:
         f"source_paths ={lines(PACKAGES)}\n"
         f"only_mutate ={lines(group.sources)}\n"
         f"pytest_add_cli_args_test_selection ={lines(tests)}\n"
-        "pytest_add_cli_args =\n    -p\n    no:cacheprovider\n    -q\n"
+        "pytest_add_cli_args =\n    -p\n    no:cacheprovider\n    -q"
+        + "".join(f"\n    --deselect\n    {t}" for t in group.deselect)
+        + "\n"
         f"also_copy ={lines(ALSO_COPY)}\n"
         "use_git_change_detection = false\n"
     )
@@ -293,23 +304,45 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--scratch must be outside the checkout")
     a.out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    rows, survivors = [], []
     for g in chosen:
-        r, s = run_group(g, scratch, a.out)
-        rows += r
-        survivors += s
+        t0 = time.monotonic()
+        rows, survivors = run_group(g, scratch, a.out)
+        (a.out / f"{g.name}.json").write_text(
+            json.dumps(
+                {
+                    "group": g.name,
+                    "finished": dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
+                    "seconds": round(time.monotonic() - t0),
+                    "machine": _machine(),
+                    "rows": rows,
+                    "survivors": [list(x) for x in survivors],
+                },
+                indent=1,
+            )
+        )
     total = time.monotonic() - started
-    table = _table(rows)
-    stamp = dt.datetime.now().strftime("%Y-%m-%d %H:%M")
+    # the table: every group's latest run (this one's, or an earlier one kept in --out)
+    runs = [
+        json.loads((a.out / f"{g.name}.json").read_text())
+        for g in GROUPS
+        if (a.out / f"{g.name}.json").is_file()
+    ]
+    table = _table([r for run in runs for r in run["rows"]])
+    lines = "".join(
+        f"- {run['group']}: finished {run['finished']}, {run['seconds'] / 60:.1f} min; "
+        f"{run['machine']}\n"
+        for run in runs
+    )
     report = (
-        f"# Mutation score ({stamp})\n\nmutmut, groups {', '.join(g.name for g in chosen)}, "
-        f"{total / 60:.1f} min; {_machine()}\n\n{table}"
+        f"# Mutation score (mutmut)\n\nThis run: {', '.join(g.name for g in chosen)}, "
+        f"{total / 60:.1f} min. Groups:\n\n{lines}\n{table}"
     )
     (a.out / "report.md").write_text(report)
     with open(a.out / "survivors.md", "w") as f:
-        f.write(f"# Surviving mutants ({stamp})\n\n")
-        for _mod, mutant, status, diff in survivors:
-            f.write(f"## {mutant} ({status})\n\n```diff\n{diff.strip()}\n```\n\n")
+        f.write("# Surviving mutants (every group's latest run)\n\n")
+        for run in runs:
+            for _mod, mutant, status, diff in run["survivors"]:
+                f.write(f"## {mutant} ({status})\n\n```diff\n{diff.strip()}\n```\n\n")
     print()
     print(report)
     print(f"survivors' diffs: {a.out / 'survivors.md'}")

@@ -1,0 +1,151 @@
+"""Tests for mutants of hil/control/design.py that tests/test_control_*.py let survive.
+
+Found by `make mutation` (docs/testing.md). Expected values are closed forms (the module doc's
+formulas, alpha_min = 1 - (2/pi) atan(w T), a loop L = w0/(j w) e^(-j w T) whose crossover is
+w0 and phase margin 90 deg - w0 T), the approximants' error computed here with numpy against
+(j w)^-alpha, or the documented keys of `hil design`'s JSON.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hil.control import approx
+from hil.control.design import (
+    DesignError,
+    cdm_pid,
+    design_fopi,
+    dulf_gains,
+    kessler_pi,
+    loop_margins,
+)
+
+K, TAU = 194.0, 0.06025
+DESIGN_KEYS = {
+    "kp",
+    "ki",
+    "alpha",
+    "alpha_min",
+    "design_frequency_rad_s",
+    "k",
+    "phase_margin_deg",
+    "gain_crossover_rad_s",
+}
+APPROX_KEYS = {
+    "kind",
+    "order",
+    "band_rad_s",
+    "num",
+    "den",
+    "phase_margin_deg",
+    "gain_crossover_rad_s",
+    "dc_gain",
+    "steady_state_error_pct",
+    "s_alpha_error",
+}
+
+
+def _alpha_min(w: float) -> float:
+    return 1.0 - 2.0 / math.pi * math.atan(w * TAU)
+
+
+@pytest.mark.parametrize("w", [0.5, 3.0])
+def test_design_fields_and_its_dict_without_an_approximant(w) -> None:
+    alpha, k = 0.99, 0.9  # alpha_min(0.5 rad/s) = 0.98
+    d = design_fopi(K, TAU, w, k, alpha)
+    assert (d.alpha, d.wgc, d.k) == (alpha, w, k)
+    assert math.isclose(d.alpha_min, _alpha_min(w), rel_tol=1e-12)
+    assert d.approx is None
+    out = d.as_dict()
+    assert set(out) == DESIGN_KEYS
+    assert (out["kp"], out["ki"]) == dulf_gains(K, TAU, w, alpha, k)
+    assert (out["alpha"], out["design_frequency_rad_s"], out["k"]) == (alpha, w, k)
+    assert out["alpha_min"] == d.alpha_min
+    assert out["phase_margin_deg"] == d.margins.phase_margin_deg
+    assert out["gain_crossover_rad_s"] == d.margins.gain_crossover_rad_s
+
+
+@pytest.mark.parametrize("kind", ["crone1", "oustaloup"])
+def test_each_approximant_over_the_default_and_a_given_band(kind) -> None:
+    w, alpha, k = 3.0, 0.95, 0.95
+    for band, order in ((None, None), ((0.2, 40.0), 3)):
+        kw = {} if order is None else {"order": order}
+        d = design_fopi(K, TAU, w, k, alpha, approx_kind=kind, band=band, **kw)
+        a = d.approx
+        assert set(a) == APPROX_KEYS and d.as_dict()["approx"] is a
+        wb, wh = band if band is not None else (w / 10.0, 10.0 * w)  # the paper's band
+        n = 2 if order is None else order  # the documented default order is 2
+        assert (a["kind"], a["order"], a["band_rad_s"]) == (kind, n, [wb, wh])
+        g = getattr(approx, kind)(-alpha, wb, wh, n)
+        num, den = approx.fopi_rational(d.kp, d.ki, g)
+        assert np.allclose(a["num"], num, rtol=1e-12) and np.allclose(a["den"], den, rtol=1e-12)
+        assert math.isclose(a["dc_gain"], num[-1] / den[-1], rel_tol=1e-12)
+        assert math.isclose(
+            a["steady_state_error_pct"], 100.0 / (1.0 + K * a["dc_gain"]), rel_tol=1e-12
+        )
+        # the approximant's own error against (jw)^-alpha over its band, computed here
+        grid = np.geomspace(wb, wh, 400)
+        ratio = g.response(grid) / (1j * grid) ** (-alpha)
+        e = a["s_alpha_error"]
+        assert set(e) == {"max_mag_db", "max_phase_deg"}
+        assert math.isclose(e["max_mag_db"], np.max(np.abs(20 * np.log10(np.abs(ratio)))))
+        assert math.isclose(e["max_phase_deg"], np.max(np.abs(np.degrees(np.angle(ratio)))))
+    with pytest.raises(DesignError, match="approximation must be 'crone1' or 'oustaloup', got 'x'"):
+        design_fopi(K, TAU, w, k, alpha, approx_kind="x")
+
+
+def test_kessler_and_cdm_keys_and_values() -> None:
+    d = kessler_pi(K, TAU)
+    assert set(d) == {"ti", "kp", "ki", "phase_margin_deg", "gain_crossover_rad_s"}
+    assert d["kp"] == 0.0 and math.isclose(d["ki"], 1.0 / (2.0 * K * TAU), rel_tol=1e-12)
+    good = {"jm": 0.0007, "jg": 0.0034, "jl": 0.0029, "ks": 198.49}
+    for name in good:
+        for bad in (0.0, -1.0, math.inf, math.nan):
+            with pytest.raises(DesignError) as err:
+                cdm_pid(**{**good, name: bad})
+            assert str(err.value) == f"{name} must be > 0, got {bad}"
+
+
+@pytest.mark.parametrize("gain", [0.0, -1.0, math.inf, math.nan])
+def test_plant_gain_must_be_finite_and_positive(gain) -> None:
+    with pytest.raises(DesignError) as err:
+        design_fopi(gain, TAU, 3.0, 0.95, 0.95)
+    assert str(err.value) == f"plant gain must be > 0, got {gain}"
+
+
+def test_small_plant_gains_and_design_frequencies_are_fine() -> None:
+    for gain, w in ((0.5, 3.0), (K, 0.5)):
+        kp, ki = dulf_gains(gain, TAU, w, 0.99, 0.95)
+        assert kp >= 0 and ki > 0
+
+
+@pytest.mark.parametrize(
+    "w,k,alpha,message",
+    [
+        (0.0, 0.95, 0.95, "design frequency must be > 0 rad/s, got 0.0"),
+        (math.inf, 0.95, 0.95, "design frequency must be > 0 rad/s, got inf"),
+        (-1.0, 0.95, 0.95, "design frequency must be > 0 rad/s, got -1.0"),
+        (3.0, 0.0, 0.95, "k must satisfy 0 < k < 1"),
+        (3.0, 1.0, 0.95, "k must satisfy 0 < k < 1"),
+        (3.0, 0.95, 2.0, "alpha = 2.0 cannot reach"),
+        (3.0, 0.95, 2.5, "alpha = 2.5 cannot reach"),
+    ],
+)
+def test_infeasible_requests_are_refused_at_their_edges(w, k, alpha, message) -> None:
+    with pytest.raises(DesignError) as err:
+        dulf_gains(K, TAU, w, alpha, k)
+    assert str(err.value).startswith(message)
+
+
+def test_margins_of_a_delayed_integrator_closed_form() -> None:
+    # L = w0/(jw) e^(-jwT): |L| = 1 at w0, phase -90 deg - w0 T (rad): PM = 90 - w0 T deg,
+    # beyond -180 deg when w0 T > pi/2, so the phase must be continued, not wrapped
+    for w0, delay in ((0.01, 0.0), (2.0, 0.3), (1.0, 4.0), (50.0, 0.1)):
+        m = loop_margins(lambda w, w0=w0, t=delay: w0 / (1j * w) * np.exp(-1j * w * t))
+        assert math.isclose(m.gain_crossover_rad_s, w0, rel_tol=1e-9)
+        assert math.isclose(m.phase_margin_deg, 90.0 - math.degrees(w0 * delay), abs_tol=1e-6)
+    none = loop_margins(lambda w: np.full(np.shape(w), 0.5 + 0j))  # |L| < 1 everywhere
+    assert math.isnan(none.gain_crossover_rad_s) and math.isnan(none.phase_margin_deg)
