@@ -15,7 +15,8 @@ class EncoderParams:
     """How encoder counts relate to the motor shaft angle."""
 
     pulses_per_rev: int = field(
-        default=8000, metadata={"doc": "encoder lines (pulses) per revolution", "gt": 0}
+        default=8000,
+        metadata={"doc": "encoder lines (pulses) per revolution", "gt": 0, "le": 1 << 24},
     )
     quadrature: Literal[1, 2, 4] = field(
         default=1, metadata={"doc": "decoding factor: counts = pulses x quadrature"}
@@ -27,14 +28,20 @@ class EncoderParams:
         default=32, metadata={"doc": "width of the rig's counter (wraps)", "ge": 8, "le": 32}
     )
     gear_ratio: float = field(
-        default=1.0, metadata={"doc": "motor revolutions per measured-shaft revolution", "gt": 0}
+        default=1.0,
+        metadata={"doc": "motor revolutions per measured-shaft revolution", "gt": 0, "le": 1e4},
     )
     noise_counts: float = field(
-        default=0.0, metadata={"doc": "emulator only: std of added count noise", "ge": 0}
+        default=0.0, metadata={"doc": "emulator only: std of added count noise", "ge": 0, "le": 1e6}
     )
     speed_filter_s: float = field(
         default=0.0,
-        metadata={"doc": "first-order speed filter time constant, 0 = none", "unit": "s", "ge": 0},
+        metadata={
+            "doc": "first-order speed filter time constant, 0 = none",
+            "unit": "s",
+            "ge": 0,
+            "le": 10,
+        },
     )
 
     @property

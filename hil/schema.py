@@ -4,13 +4,17 @@ Any dataclass can be a config section: its fields' type hints say what is accept
 ``field(metadata=...)`` adds range checks and documentation, with these keys:
 
 - ``doc``: one line for the config reference; ``unit``: the unit, e.g. ``"s"``, ``"Nm"``;
-- ``gt``, ``ge``, ``lt``, ``le``: numeric bounds (exclusive / inclusive).
+- ``gt``, ``ge``, ``lt``, ``le``: numeric bounds (exclusive / inclusive);
+- ``max_length`` (strings: at most this many characters; :data:`MAX_STRING` when not
+  given), ``pattern`` (strings: a regular expression the whole value must match, with
+  ``pattern_doc`` saying it in words), ``max_items`` (``tuple[X, ...]``: at most this many).
 
 Sections defined outside ``hil`` (``plant_emulator.params``, ``drivers.encoder``) use the
 same plain metadata dict, so they need no import from here. A union of dataclasses that
 each have a ``type: Literal[...]`` field is a tagged union: the mapping's ``type`` key picks
 the class. Errors are :class:`ConfigError` naming the key path, the value and what is
-allowed; unknown keys are errors with a "did you mean".
+allowed (the value shown cut to :data:`REPR_LIMIT` characters); unknown keys are errors
+with a "did you mean".
 """
 
 from __future__ import annotations
@@ -18,8 +22,39 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
+import reprlib
 import types
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+#: the most characters of a bad value an error message shows ("..." marks the cut)
+REPR_LIMIT = 80
+#: the longest string any key accepts unless its metadata says ``max_length``
+MAX_STRING = 4096
+
+_repr = reprlib.Repr()
+_repr.maxlevel, _repr.maxlist, _repr.maxtuple, _repr.maxdict = 3, 8, 8, 8
+_repr.maxstring = _repr.maxother = _repr.maxlong = REPR_LIMIT
+
+
+def short_repr(value: Any, limit: int = REPR_LIMIT) -> str:
+    """``repr(value)`` cut to ``limit`` characters, in time and memory bounded by ``limit``
+    (reprlib: nested containers are never printed whole)."""
+    try:
+        text = _repr.repr(value)
+    except Exception:  # e.g. an int beyond sys.get_int_max_str_digits()
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _short(text: str, limit: int = 40) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _close(word: Any, options: list[str]) -> list[str]:
+    """difflib's closest option, only for a short word (its cost grows with the length)."""
+    word = _short(str(word), 200) if not isinstance(word, int) or abs(word) < 10**40 else ""
+    return difflib.get_close_matches(word, options, n=1) if len(word) < 100 else []
 
 
 class ConfigError(ValueError):
@@ -35,7 +70,7 @@ class ConfigError(ValueError):
     def _message(self) -> str:
         where = f"{self.file}: " if self.file else ""
         key = self.key_path or "<top level>"
-        return f"{where}{key} = {self.value!r}: {self.allowed}"
+        return f"{where}{key} = {short_repr(self.value)}: {self.allowed}"
 
     def with_file(self, file: str) -> ConfigError:
         return ConfigError(self.key_path, self.value, self.allowed, file)
@@ -70,6 +105,16 @@ def _type_name(tp: Any) -> str:
 
 def _hints(cls: type) -> dict[str, Any]:
     return get_type_hints(cls)
+
+
+def _bounds_text(meta: dict) -> str:
+    parts = [
+        f"{op} {meta[k]}"
+        for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+        if k in meta
+    ]
+    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    return f" {' and '.join(parts)}{unit}" if parts else ""
 
 
 def _check_bounds(value: float, meta: dict, path: str) -> None:
@@ -115,7 +160,7 @@ def convert(tp: Any, value: Any, path: str, meta: dict | None = None) -> Any:
     if origin is Literal:
         allowed = get_args(tp)
         if value not in allowed:
-            close = difflib.get_close_matches(str(value), [str(a) for a in allowed], n=1)
+            close = _close(value, [str(a) for a in allowed])
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ConfigError(path, value, f"must be one of {', '.join(map(repr, allowed))}{hint}")
         return value
@@ -124,6 +169,11 @@ def convert(tp: Any, value: Any, path: str, meta: dict | None = None) -> Any:
             raise ConfigError(path, value, f"must be a {_type_name(tp)}")
         args = get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
+            most = meta.get("max_items")
+            if most is not None and len(value) > most:
+                raise ConfigError(
+                    path, value, f"must have at most {most} items ({len(value)} given)"
+                )
             return tuple(convert(args[0], v, _join(path, i)) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(path, value, f"must have {len(args)} items: {_type_name(tp)}")
@@ -144,14 +194,26 @@ def convert(tp: Any, value: Any, path: str, meta: dict | None = None) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(path, value, "must be a number")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ConfigError(path, value, "must be a finite number")
+        try:
+            number = float(value)
+        except OverflowError:  # an int beyond the float range (~1.8e308)
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(path, value, "must be a finite number" + _bounds_text(meta))
+        value = number
         _check_bounds(value, meta, path)
         return value
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(path, value, "must be a string")
+        most = meta.get("max_length", MAX_STRING)
+        if len(value) > most:
+            raise ConfigError(
+                path, value, f"must be at most {most} characters long ({len(value)} given)"
+            )
+        pattern = meta.get("pattern")
+        if pattern is not None and not re.fullmatch(pattern, value):
+            raise ConfigError(path, value, f"must be {meta.get('pattern_doc', pattern)}")
         return value
     raise TypeError(f"unsupported config type {tp!r} at {path}")
 
@@ -170,7 +232,7 @@ def _convert_tagged(options: list[type], value: Any, path: str) -> Any:
     if tag is _MISSING:
         raise ConfigError(_join(path, "type"), None, f"is required: one of {', '.join(tags)}")
     if tag not in tags:
-        close = difflib.get_close_matches(str(tag), list(tags), n=1)
+        close = _close(tag, list(tags))
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(_join(path, "type"), tag, f"must be one of {', '.join(tags)}{hint}")
     return from_mapping(tags[tag], value, path)
@@ -186,10 +248,10 @@ def from_mapping(cls: type, data: Any, path: str = "") -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
         if key not in fields:
-            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            close = _close(key, list(fields))
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ConfigError(
-                _join(path, str(key)),
+                _join(path, _short(str(key)) if isinstance(key, str) else short_repr(key, 40)),
                 data[key],
                 f"unknown key{hint} (allowed: {', '.join(fields)})",
             )
@@ -241,6 +303,12 @@ def reference_rows(cls: type, prefix: str = "") -> list[tuple[str, str, str, str
             for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
             if k in f.metadata
         ]
+        if "max_length" in f.metadata:
+            bounds.append(f"at most {f.metadata['max_length']} characters")
+        if "pattern" in f.metadata:
+            bounds.append(f.metadata.get("pattern_doc", f"matching {f.metadata['pattern']}"))
+        if "max_items" in f.metadata:
+            bounds.append(f"at most {f.metadata['max_items']} items")
         extra = ", ".join(([f"unit {unit}"] if unit else []) + bounds)
         if extra:
             doc = f"{doc} ({extra})" if doc else f"({extra})"

@@ -37,10 +37,14 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def checked_duration(cfg, duration: float | None) -> float:
+    """``--duration`` or the config's ``duration_s``, bounded as ``duration_s`` is."""
+    from hil.config import MAX_DURATION_S, check_cycles
+
     if duration is None:
         return cfg.duration_s
-    if not duration > 0:
-        raise ConfigError("--duration", duration, "must be > 0 s")
+    if not 0 < duration <= MAX_DURATION_S:  # also NaN and inf
+        raise ConfigError("--duration", duration, f"must be > 0 s and <= {MAX_DURATION_S} s")
+    check_cycles(duration, cfg.timing.period_s, "--duration")
     return duration
 
 
