@@ -8,6 +8,10 @@ Plant clocks:
 
 - ``lockstep``: plant time advances by (seq delta) x T per SYNC; the command answering
   SYNC(n) acts from t_n + d (d = the configured command delay; T in synchronous mode).
+  One SYNC advances at most ``max_sync_catch_up_s`` (at least one period): a longer forward
+  seq jump (a forged or corrupted SYNC: up to 32767 periods, ~0.2 s of CPU each) advances by
+  the bound and takes the seq as the new reference, counted as ``sync_catch_up_clamped``
+  (no EMCY: none of the DBC's codes means it, and a flood must not be answered by one).
   Nothing here reads the wall clock for the plant, so two runs give equal frames and states.
 - ``realtime``: plant time is the monotonic clock since start, advanced to "now" at each
   event; ``immediate`` applies a command on arrival, ``synchronous`` at the next SYNC.
@@ -61,11 +65,15 @@ class EmulatorSettings:
     watchdog_s: float = 0.05
     sync_timeout_s: float = 0.05
     heartbeat_period_s: float = 0.1
+    #: lockstep: most plant time one SYNC advances (at least one period), s
+    max_sync_catch_up_s: float = 0.1
     #: the COMMAND mode this rig accepts: "torque_nm" or "voltage"
     command_mode: str = "torque_nm"
 
     def __post_init__(self) -> None:
         check_command_delay(self.cycle_mode, self.plant_clock, self.command_delay_s)
+        if not self.max_sync_catch_up_s > 0:  # also NaN
+            raise ValueError(f"max_sync_catch_up_s must be > 0 s, got {self.max_sync_catch_up_s}")
 
     @classmethod
     def from_config(cls, cfg: Any, *, plant_clock: str | None = None) -> EmulatorSettings:
@@ -87,6 +95,7 @@ class EmulatorSettings:
             watchdog_s=cfg.rig.watchdog_s,
             sync_timeout_s=cfg.rig.sync_timeout_s,
             heartbeat_period_s=cfg.rig.heartbeat_period_s,
+            max_sync_catch_up_s=cfg.rig.max_sync_catch_up_s,
             command_mode="voltage" if hasattr(model, "input_unit") else "torque_nm",
         )
 
@@ -131,6 +140,10 @@ class Emulator:
             )
         self._lockstep = settings.plant_clock == "lockstep"
         self._immediate = settings.cycle_mode == "immediate"
+        # whole periods one SYNC may advance the lockstep plant (>= 1: a step is never cut)
+        self._max_catch_up_ticks = max(
+            1, int(settings.max_sync_catch_up_s / settings.period_s + 1e-9)
+        )
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -270,6 +283,10 @@ class Emulator:
             elif delta >= _SEQ_HALF:  # backwards: a restarted master; re-anchor one step on
                 self.decoder.count("unexpected_seq")
                 delta = 1
+            elif self._lockstep and delta > self._max_catch_up_ticks:
+                # a forward jump beyond the bound: catch up by the bound, re-anchor on seq
+                self.stats["sync_catch_up_clamped"] += 1
+                delta = self._max_catch_up_ticks
         self._last_seq = seq
         self._ticks += delta
         if self._lockstep:

@@ -277,3 +277,12 @@ class RigConfig:
     heartbeat_period_s: float = field(
         default=0.1, metadata={"doc": "HEARTBEAT period", "unit": "s", "ge": 0.001, "le": 60}
     )
+    max_sync_catch_up_s: float = field(
+        default=0.1,
+        metadata={
+            "doc": "lockstep: most plant time one SYNC advances; a longer seq jump re-anchors (counted: sync_catch_up_clamped); at least one period",
+            "unit": "s",
+            "gt": 0,
+            "le": 1.0,
+        },
+    )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import replace
+from pathlib import Path
 
 import can
 import pytest
@@ -212,3 +213,86 @@ def test_realtime_clock_immediate_and_synchronous() -> None:
         assert em.plant.state()["motor_speed_rad_s"] == ref.motor_speed_rad_s
         assert states[-1]["input"] == 3.0  # held from now on, in both modes
         assert states[-1]["plant_time_s"] == pytest.approx(0.0013)
+
+
+# ---- forged SYNC seq jumps ------------------------------------------------------------
+
+SEQ_HALF = 1 << 15  # SYNC.seq is 16 bits; a jump of half the range or more counts as backwards
+
+
+def test_a_forged_sync_seq_jump_catches_up_at_most_the_bound_then_re_anchors() -> None:
+    em = _emulator()
+    period = em.settings.period_s
+    bound = CFG.rig.max_sync_catch_up_s
+    assert em.settings.max_sync_catch_up_s == bound == pytest.approx(0.1)
+    em.start(0.0)
+    _run(em, range(3), 0.0, value=1.0)
+    t_before = em._t
+    forged = 2 + SEQ_HALF - 1  # the longest forward jump: 32.8 s of plant time at 1 ms
+    enc, other = _sync(em, forged, 0.003)
+    assert other == []  # no fitting EMCY code: counted only
+    assert em._t - t_before == pytest.approx(bound, abs=period / 2)  # not 32.8 s
+    assert enc["rig_time_us"] == round(em._t * 1e6) % 65536
+    assert em.counters()["sync_catch_up_clamped"] == 1
+    # the forged seq is the new reference: a COMMAND for it is accepted, the next SYNC is +1
+    assert _cmd(em, forged, 0.0031) == []
+    assert em.stats["commands"] == 4
+    t_anchor = em._t
+    _sync(em, (forged + 1) % 65536, 0.004)
+    assert em._t - t_anchor == pytest.approx(period)
+    assert em.counters()["sync_catch_up_clamped"] == 1
+    assert "unexpected_seq" not in em.decoder.malformed
+
+
+def test_a_jump_within_the_bound_is_followed_exactly() -> None:
+    em = _emulator()
+    em.start(0.0)
+    _run(em, range(3), 0.0)
+    n = round(em.settings.max_sync_catch_up_s / em.settings.period_s)  # 100 periods
+    _sync(em, 2 + n, 0.003)  # e.g. a daemon overrun that skipped n - 1 cycles
+    assert em._t == pytest.approx((2 + n) * em.settings.period_s)
+    assert "sync_catch_up_clamped" not in em.counters()
+
+
+def test_a_flood_of_forged_syncs_costs_little_cpu_per_frame() -> None:
+    import time
+
+    em = _emulator()
+    em.start(0.0)
+    _run(em, range(3), 0.0, value=1.0)
+    seq, now, cpu = 2, 0.003, []
+    for _ in range(20):
+        seq = (seq + SEQ_HALF - 1) % 65536
+        msg = PROTO.message("SYNC", {"seq": seq})
+        c0 = time.process_time()
+        em.handle(msg, now)
+        cpu.append(time.process_time() - c0)
+        now += 0.0001
+    per_frame = sum(cpu) / len(cpu)
+    # 100 periods of the three-inertia plant: ~1 ms; unbounded (32767 periods) it was ~0.19 s
+    assert per_frame < 0.02, f"{per_frame * 1e3:.1f} ms CPU per forged SYNC"
+    assert em.counters()["sync_catch_up_clamped"] == 20
+    assert em._t == pytest.approx(0.002 + 20 * em.settings.max_sync_catch_up_s)
+
+
+def test_the_catch_up_bound_is_configurable_and_bounded(tmp_path) -> None:
+    from hil.schema import ConfigError
+
+    text = Path("configs/ma_hori_stable.yaml").read_text()
+    for bad in ("0.0", "-1.0", "100.0", ".nan"):
+        path = tmp_path / "c.yaml"
+        path.write_text(text.replace("rig:\n", f"rig:\n  max_sync_catch_up_s: {bad}\n", 1))
+        with pytest.raises(ConfigError, match="max_sync_catch_up_s"):
+            load_config(path)
+    path.write_text(text.replace("rig:\n", "rig:\n  max_sync_catch_up_s: 0.01\n", 1))
+    em = Emulator(EmulatorSettings.from_config(load_config(path)), make_plant(CFG.rig, CFG.encoder))
+    em.start(0.0)
+    _sync(em, 0, 0.0)
+    _sync(em, 1000, 0.001)
+    assert em._t == pytest.approx(0.01) and em.counters()["sync_catch_up_clamped"] == 1
+    # below one period: one period per SYNC still (a lockstep step is never cut)
+    em = _emulator(max_sync_catch_up_s=0.0001)
+    em.start(0.0)
+    _sync(em, 0, 0.0)
+    _sync(em, 5, 0.001)
+    assert em._t == pytest.approx(em.settings.period_s)
