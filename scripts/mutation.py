@@ -200,11 +200,22 @@ def _module_of(mutant: str) -> str:
     return ".".join(parts)
 
 
-def run_group(group: Group, scratch: Path, outdir: Path) -> tuple[list[dict], list[tuple]]:
+def run_group(
+    group: Group, scratch: Path, outdir: Path, resume: bool = False
+) -> tuple[list[dict], list[tuple]]:
     work = scratch / group.name
-    _copy_tree(work)
     tests = _expand(group.tests)
-    (work / "setup.cfg").write_text(_setup_cfg(group, tests))
+    cfg = _setup_cfg(group, tests)
+    if resume and (work / "mutants").is_dir() and (work / "setup.cfg").read_text() == cfg:
+        # mutmut's own incremental run: the same mutants and test selection, the group's
+        # tests/test_mutants_*.py copied in anew (the other tests as they were); mutmut
+        # re-runs the verdicts an edited test can change
+        for t in tests:
+            if t.startswith("tests/test_mutants_"):
+                shutil.copy2(ROOT / t, work / t)
+    else:
+        _copy_tree(work)
+        (work / "setup.cfg").write_text(cfg)
     log_path = outdir / f"{group.name}.log"
     t0 = time.monotonic()
     with open(log_path, "w") as log:
@@ -290,6 +301,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--out", type=Path, default=ROOT / ".mutation", help="report folder (default: .mutation/)"
     )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse a group's scratch copy (same test file list) with its "
+        "tests/test_mutants_*.py taken anew: mutmut re-runs only the mutants they can change",
+    )
     a = p.parse_args(argv)
     if a.list:
         for g in GROUPS:
@@ -306,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     for g in chosen:
         t0 = time.monotonic()
-        rows, survivors = run_group(g, scratch, a.out)
+        rows, survivors = run_group(g, scratch, a.out, a.resume)
         (a.out / f"{g.name}.json").write_text(
             json.dumps(
                 {

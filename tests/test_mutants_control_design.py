@@ -149,3 +149,135 @@ def test_margins_of_a_delayed_integrator_closed_form() -> None:
         assert math.isclose(m.phase_margin_deg, 90.0 - math.degrees(w0 * delay), abs_tol=1e-6)
     none = loop_margins(lambda w: np.full(np.shape(w), 0.5 + 0j))  # |L| < 1 everywhere
     assert math.isnan(none.gain_crossover_rad_s) and math.isnan(none.phase_margin_deg)
+
+
+# ---- hil/control/approx.py and fractional.py: the streaming operators and their checks ----
+
+
+def _gl_reference(a: float, x: np.ndarray, period: float, memory: int | None) -> np.ndarray:
+    """y_n = T^-a sum_{j <= min(n, L)} (-1)^j binom(a, j) x_{n-j}, the GL sum written out."""
+    from scipy.special import binom
+
+    n = x.size
+    j = np.arange(n)
+    c = (-1.0) ** j * binom(a, j) * period ** (-a)
+    if memory is not None:
+        c[memory + 1 :] = 0.0
+    return np.array([np.dot(c[: i + 1], x[i::-1]) for i in range(n)])
+
+
+@pytest.mark.parametrize("memory,n", [(50, 300), (8192 + 100, 200), (None, 9000)])
+def test_gl_operator_is_the_gl_sum_written_out(memory, n) -> None:
+    from hil.control.fractional import GLOperator
+
+    rng = np.random.default_rng(7)
+    x = rng.standard_normal(n)
+    a, period = 0.6, 1e-3
+    op = GLOperator(a, period, memory)
+    got = np.array([op.step(v) for v in x])
+    want = _gl_reference(a, x, period, memory)
+    scale = np.max(np.abs(want))
+    assert np.max(np.abs(got - want)) <= 1e-9 * scale
+    op.reset()  # back to rest: the same outputs again
+    again = np.array([op.step(v) for v in x[:300]])
+    assert np.max(np.abs(again - want[:300])) <= 1e-9 * scale
+    assert approx.impulse_response(op, 6).tolist() == pytest.approx(
+        _gl_reference(a, np.eye(1, 6)[0], period, memory).tolist(), rel=1e-12
+    )
+
+
+def test_gl_operator_defaults_and_grid_checks() -> None:
+    from hil.control.fractional import GLOperator
+
+    assert GLOperator(0.5, 1e-3).memory == 100
+    for memory in (0, -1):
+        with pytest.raises(ValueError, match=f"memory must be >= 1 sample or None, got {memory}"):
+            GLOperator(0.5, 1e-3, memory)
+
+
+@pytest.mark.parametrize(
+    "kw,message",
+    [
+        ({"a": -1.0}, None),
+        ({"a": 1.0}, None),
+        ({"a": 1.5}, None),
+        ({"wb": 0.0}, None),
+        ({"wb": 10.0, "wh": 10.0}, None),
+        ({"n": 0}, "order"),
+    ],
+)
+@pytest.mark.parametrize("kind", ["crone1", "oustaloup"])
+def test_approximants_refuse_bad_orders_and_bands(kind, kw, message) -> None:
+    args = {"a": -0.5, "wb": 0.3, "wh": 30.0, "n": 2} | kw
+    with pytest.raises(ValueError) as err:
+        getattr(approx, kind)(**args)
+    if message:
+        assert str(err.value).endswith("must be >= 1, got 0")
+    assert getattr(approx, kind)(-0.5, 0.3, 30.0, 1).response(np.array([1.0])).size == 1
+
+
+def test_discretise_defaults_and_checks() -> None:
+    g = approx.crone1(-0.5, 0.3, 30.0, 2)
+    T = 1e-3
+    assert np.array_equal(approx.discretise(g, T), approx.discretise(g, T, "tustin"))
+    for period in (0.0, -T):
+        with pytest.raises(ValueError, match=f"period must be > 0, got {period}"):
+            approx.discretise(g, period)
+    for w in (-1.0, math.pi / T, 2 * math.pi / T):  # 0 means no prewarp
+        with pytest.raises(ValueError, match=r"prewarp frequency must be in \(0, pi/T\)"):
+            approx.discretise(g, T, "tustin", prewarp=w)
+    with pytest.raises(ValueError, match="discretisation must be 'tustin' or 'zoh', got 'x'"):
+        approx.discretise(g, T, "x")
+
+
+def _sos_direct(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Each section's difference equation a0 y_n = b0 x_n + b1 x_n-1 + ... - a2 y_n-2."""
+    for b0, b1, b2, a0, a1, a2 in sos:
+        y = np.zeros_like(x)
+        for n in range(x.size):
+            acc = b0 * x[n]
+            if n >= 1:
+                acc += b1 * x[n - 1] - a1 * y[n - 1]
+            if n >= 2:
+                acc += b2 * x[n - 2] - a2 * y[n - 2]
+            y[n] = acc / a0
+        x = y
+    return x
+
+
+def test_sos_filter_runs_unnormalised_sections_and_resets() -> None:
+    sos = np.array([[0.5, 0.2, 0.1, 2.0, -0.6, 0.1], [1.0, -0.3, 0.05, 1.5, 0.2, 0.05]])
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(60)
+    f = approx.SosFilter(sos)
+    got = np.array([f.step(v) for v in x])
+    assert np.allclose(got, _sos_direct(sos, x), rtol=1e-12, atol=1e-15)
+    f.reset()
+    assert np.allclose([f.step(v) for v in x], got, rtol=0, atol=0)
+    dc = np.prod([(s[0] + s[1] + s[2]) / (s[3] + s[4] + s[5]) for s in sos])
+    assert math.isclose(f.primed_gain, dc, rel_tol=1e-12)
+    f.prime(2.0)  # the steady state of a constant 2: the output stays 2 * DC gain
+    assert [f.step(2.0) for _ in range(5)] == pytest.approx([2.0 * dc] * 5, rel=1e-12)
+    integrator = approx.SosFilter([[1.0, 1.0, 0.0, 1.0, -1.0, 0.0]])  # a pole at z = 1
+    assert integrator.primed_gain == math.inf
+
+
+def test_responses_and_error_fields_computed_here() -> None:
+    T = 1e-3
+    sos = np.array([[0.5, 0.2, 0.1, 1.0, -0.6, 0.1]])
+    w = np.array([1.0, 100.0, 1000.0])
+    z = np.exp(1j * w * T)
+    direct = (0.5 + 0.2 / z + 0.1 / z**2) / (1.0 - 0.6 / z + 0.1 / z**2)
+    assert np.allclose(approx.sos_response(sos, w, T), direct, rtol=1e-12)
+    h = np.array([1.0, -0.5, 0.25])
+    assert np.allclose(approx.fir_response(h, w, T), 1.0 - 0.5 / z + 0.25 / z**2, rtol=1e-12)
+    grid = approx.band_grid(0.3, 30.0)
+    assert grid.size == 400 and grid[0] == 0.3 and math.isclose(grid[-1], 30.0)
+    e = approx.approximation_error(-0.5, (1j * grid) ** -0.5 * 1.1, grid, 2.5)
+    assert e.band_rad_s == (0.3, grid[-1]) and e.dc_gain == 2.5
+    assert math.isclose(e.max_mag_db, 20 * math.log10(1.1)) and e.max_phase_deg < 1e-9
+    line = approx.ApproxError((0.3, 30.0), 1.0, 2.0, 3.0).line()
+    assert line == (
+        "over [0.3, 30] rad/s: max |magnitude error| 1.000 dB, "
+        "max |phase error| 2.000 deg; DC gain 3"
+    )
