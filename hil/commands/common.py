@@ -130,6 +130,7 @@ def summary(
         "log_complete": None if log is None else log.complete,
         "log_records": None if log is None else log.records_written,
         "log_dropped": None if log is None else log.dropped,
+        "log_error": None if log is None else (log.error or None),
         "events": [f"{lvl}: {msg}" for lvl, msg in result.events if lvl != "info"][:20],
     }
     if true_speed is not None:
@@ -196,8 +197,13 @@ def print_summary(s: dict, command: str) -> None:
     if s["log"]:
         p(
             f"  log {s['log']} ({s['log_records']} records, {s['log_dropped']} dropped"
-            + ("" if s["log_complete"] else ", UNFINISHED: run `hil log recover`")
             + ")"
+            + (
+                ""
+                if s["log_complete"]
+                else f"\n  log INCOMPLETE: {s.get('log_error') or 'unfinished'}; "
+                "the run fails (status 1); `hil log recover` the file"
+            )
         )
     for e in s["events"]:
         p(f"  {e}")

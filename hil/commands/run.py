@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         cfg, result, config_path=str(args.config), log=log, wall_s=time.perf_counter() - wall0
     )
     emit_summary(s, "run", as_json=args.json)
-    return 0 if result.state in ("finished", "stopped") else 1
+    return 0 if result.state in ("finished", "stopped") and (log is None or log.complete) else 1
 
 
 def _run_loop(args, cfg, proto, raw_bus, sink, duration: float, bitrate: int, progress):

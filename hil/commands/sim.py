@@ -80,4 +80,4 @@ def run(args: argparse.Namespace) -> int:
         extra={"emulator": sim.emulator_counters, "seed": args.seed},
     )
     emit_summary(s, "sim", as_json=args.json)
-    return 0 if sim.result.state in ("finished", "stopped") else 1
+    return 0 if sim.result.state in ("finished", "stopped") and (log is None or log.complete) else 1

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from typing import IO, Any
 
 from hil.mcapio import schemas
@@ -44,6 +45,8 @@ class McapFile:
         self.flush_interval_s = flush_interval_s
         self._clock = time.monotonic
         self._oldest_unflushed: float | None = None
+        #: called after each :meth:`flush` (the writer process publishes what is on disk)
+        self.on_flush: Callable[[], None] | None = None
         self.counts: dict[str, int] = {}
         self.finished = False
         for name, data in (metadata or {}).items():
@@ -110,6 +113,8 @@ class McapFile:
         """Write the open chunk and its message index and flush the stream to the kernel."""
         self._writer.flush()
         self._oldest_unflushed = None
+        if self.on_flush is not None:
+            self.on_flush()
 
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         self._writer.add_metadata(name, {str(k): _meta_str(v) for k, v in data.items()})

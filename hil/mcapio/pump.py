@@ -27,9 +27,11 @@ class Pump:
         self.reported_dropped = 0
         self._last_report = 0.0
         self.written = 0
+        self.handled = 0  # queue items taken (written, or reported as bad records)
         self.bad_records = 0  # records that could not be serialised (reported as events)
 
     def handle(self, item: object) -> None:
+        self.handled += 1
         try:
             topic, log_time_ns, record = item  # type: ignore[misc]
             self.mf.write(topic, record, log_time_ns)
@@ -67,6 +69,21 @@ class Pump:
                 "warning",
                 f"log queue full: dropped {new} records ({total} in total); "
                 "the writer could not keep up or was stalled",
+                name=EVENT_NAME,
+                time_ns=t,
+            ),
+            t,
+        )
+
+    def disk_space_event(self, free_bytes: int) -> None:
+        """A warning event: the log's file system is nearly full."""
+        t = time.time_ns()
+        self.mf.write(
+            EVENTS,
+            schemas.event(
+                "warning",
+                f"log disk nearly full: {free_bytes / 1e6:.1f} MB free; the log will be lost "
+                "when it fills (stop the run, free space or log elsewhere)",
                 name=EVENT_NAME,
                 time_ns=t,
             ),

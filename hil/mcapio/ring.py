@@ -11,7 +11,12 @@ One consumer (the writer process); producers are the threads of one process, whi
 turns through a lock held only for the copy (uncontended: about 0.1 us).
 
 Layout: producer counters at offset 0 (write_pos, write_count, dropped), consumer counters
-on their own cache line at 64 (read_pos, read_count), data from 128.
+on their own cache line at 64 (read_pos, read_count, durable), data from 128. ``durable``
+is how many records the consumer has written to the kernel (its flushes): after the
+consumer died, ``write_count - durable`` records were accepted and are not in the file.
+
+:meth:`Ring.refuse` (the producer, once it knows the consumer is gone) makes every later put
+take the existing full-ring path: refused and counted as a drop, at no cost to a put.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ _PRODUCER = struct.Struct("<QQQ")  # write_pos, write_count, dropped
 _CONSUMER = struct.Struct("<QQ")  # read_pos, read_count
 _OFF_DROPPED = 16
 _OFF_CONSUMER = 64
+_OFF_DURABLE = 80  # records the consumer has handed to the kernel (written at each flush)
 _PROTOCOL = 5
 _dumps = pickle.dumps
 _time_ns = time.time_ns
@@ -99,12 +105,12 @@ class Ring:
         except Exception:
             self._count_drop()
             return False
-        if len(payload) + 8 > self.capacity:
+        if len(payload) + 8 > self.capacity or not self.max_records:  # too big, or refused
             self._count_drop()
             return False
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not self._push(payload, count_drop=False):
-            if deadline is not None and time.monotonic() >= deadline:
+            if not self.max_records or (deadline is not None and time.monotonic() >= deadline):
                 self._count_drop()
                 return False
             time.sleep(0.0005)
@@ -149,9 +155,27 @@ class Ring:
         self._dropped += 1
         _U64.pack_into(self._buf, _OFF_DROPPED, self._dropped)
 
+    def refuse(self) -> None:
+        """Refuse (and count as dropped) every later put: the consumer is gone."""
+        self.max_records = 0  # the full-ring test ``wcount - rcount >= max_records`` holds
+
     @property
     def dropped(self) -> int:
         return _U64.unpack_from(self._buf, _OFF_DROPPED)[0]
+
+    @property
+    def written(self) -> int:
+        """Records the producer has queued (accepted puts)."""
+        return _PRODUCER.unpack_from(self._buf, 0)[1]
+
+    @property
+    def durable(self) -> int:
+        """Records the consumer has written through to the kernel (see :meth:`set_durable`)."""
+        return _U64.unpack_from(self._buf, _OFF_DURABLE)[0]
+
+    def set_durable(self, n: int) -> None:
+        """Consumer: the first ``n`` records taken are in the file (called after a flush)."""
+        _U64.pack_into(self._buf, _OFF_DURABLE, n)
 
     def depth(self) -> int:
         """Records queued and not yet taken by the consumer."""

@@ -20,7 +20,9 @@ import functools
 import json
 import logging
 import os
+import select
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -66,8 +68,14 @@ class SinkResult:
     dropped: int = 0
     counts: dict[str, int] = field(default_factory=dict)
     bytes: int = 0
-    error: str = ""
+    error: str = ""  # why the log is incomplete ("" when complete)
     writer_cpu_s: float = 0.0  # CPU time the writer process or thread used (0: not measured)
+    lost: int = 0  # records accepted by put that are not in the file (counted in dropped too)
+
+    @property
+    def reason(self) -> str:
+        """Why the log is incomplete (the same as ``error``)."""
+        return self.error
 
 
 class Sink:
@@ -132,7 +140,15 @@ class NullSink(Sink):
 
 
 class ProcessSink(Sink):
-    """Writer in a child process, fed through a shared-memory ring (no syscall per put)."""
+    """Writer in a child process, fed through a shared-memory ring (no syscall per put).
+
+    The writer's liveness is watched by a thread of this process that sleeps in ``poll`` on
+    the writer's pidfd (no wake-up, no GIL, no cost to ``put`` while the writer runs; where
+    pidfds are missing, it checks twice a second). When the writer ends before ``close()``
+    (killed, SIGTERM, disk full), the thread makes the ring refuse every later put through
+    its full-ring path (counted as dropped); ``close()`` adds what the writer had accepted
+    but not written (the ring's ``written - durable``) and reports the log incomplete.
+    """
 
     def __init__(
         self,
@@ -147,6 +163,9 @@ class ProcessSink(Sink):
         self._closed = False
         self._late_drops = 0
         self._result: SinkResult | None = None
+        self._closing = False
+        self._gone = False  # the writer ended before close() (seen by the watcher)
+        self._gone_drops = 0  # the ring's drop count when it did
         capacity = max(MIN_RING_BYTES, cfg.queue_size * RING_BYTES_PER_RECORD)
         ring_fd = create_memfd(capacity)
         parent, child = socket.socketpair()
@@ -166,7 +185,9 @@ class ProcessSink(Sink):
         fds = (file_fd, ring_fd, child.fileno())
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "hil.mcapio.writer_proc", *map(str, fds)],
+                # -P: not the working directory first on the path (a `hil` folder there
+                # would be imported); PYTHONPATH (this project first) is kept
+                [sys.executable, "-P", "-m", "hil.mcapio.writer_proc", *map(str, fds)],
                 pass_fds=fds,
                 stdin=subprocess.DEVNULL,
                 env=env,
@@ -181,7 +202,9 @@ class ProcessSink(Sink):
         self._buffer = b""
         try:
             parent.sendall(json.dumps(args).encode() + b"\n")
-            self._wait_line(WRITER_START_TIMEOUT_S, "start")
+            ready = self._wait_line(WRITER_START_TIMEOUT_S, "start")
+            if "error" in ready:
+                raise RuntimeError(f"MCAP writer process failed at start: {ready['error']}")
         except BaseException:
             self._proc.kill()
             self._proc.wait()
@@ -193,6 +216,16 @@ class ProcessSink(Sink):
             raise
         self.put = self._ring.put_record  # type: ignore[method-assign]
         os.register_at_fork(after_in_child=functools.partial(_detach_in_child, weakref.ref(self)))
+        self._watcher = _start_watcher(self._proc.pid, weakref.ref(self))
+
+    def _writer_gone(self) -> None:
+        """The watcher saw the writer end: refuse (and count) every later put."""
+        if self._closing or self._gone:
+            return
+        self._gone_drops = self._ring._dropped
+        self._ring.refuse()
+        self._gone = True
+        log.error("MCAP writer process %d ended before the run did: records are dropped", self.pid)
 
     @property
     def pid(self) -> int:
@@ -244,14 +277,15 @@ class ProcessSink(Sink):
         return 0 if self._closed else self._ring.depth()
 
     def writer_alive(self) -> bool:
-        return self._result is None and self._proc.poll() is None
+        return self._result is None and not self._gone and self._proc.poll() is None
 
     def close(self, timeout_s: float = WRITER_CLOSE_TIMEOUT_S) -> SinkResult:
         if self._result is not None:
             return self._result
+        gone_before = self._gone or self._proc.poll() is not None
+        self._closing = True
         self._closed = True
         del self.put  # back to the class's put: counts late drops
-        dropped = self._ring.dropped
         error = ""
         summary: dict = {}
         with contextlib.suppress(OSError):  # a writer that finished on its own (SIGTERM)
@@ -265,23 +299,84 @@ class ProcessSink(Sink):
         except subprocess.TimeoutExpired:
             self._proc.kill()
             code = self._proc.wait()
-        if code != 0 and not error:
-            error = f"writer exited with status {code}"
+        self._watcher.join(timeout=5)
+        ring = self._ring
+        # accepted but never written (the writer died first), and refused after it died
+        unwritten = max(0, ring.written - ring.durable)
+        dropped = ring.dropped + unwritten
+        lost = unwritten + (ring.dropped - self._gone_drops if self._gone else 0)
+        how = _exit_how(code)
+        if summary.get("error"):
+            error = f"MCAP writer process failed ({summary['error']}); {lost} records lost"
+        elif error or code != 0:
+            error = (
+                f"MCAP writer process exited ({how}) before the log was closed; {lost} records lost"
+            )
+        elif gone_before and lost:
+            reason = summary.get("close_reason", "?")
+            error = (
+                f"MCAP writer process ended before the run did ({how}, {reason}); "
+                f"{lost} records put after it were lost"
+            )
         self._sock.close()
-        self._ring.close()
+        ring.close()
         self._result = SinkResult(
             self.path,
             complete=not error,
             records_written=summary.get("records_written", 0),
-            dropped=summary.get("dropped", dropped),
+            dropped=dropped,
             counts=summary.get("counts", {}),
             bytes=summary.get("bytes", 0),
             error=error,
             writer_cpu_s=summary.get("writer_cpu_s", 0.0),
+            lost=lost,
         )
         if error:
             log.warning("MCAP log %s is unfinished (%s); `hil log recover` it", self.path, error)
         return self._result
+
+
+def _exit_how(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"status {code}"
+
+
+def _start_watcher(pid: int, ref: weakref.ref) -> threading.Thread:
+    """A thread that tells the sink when writer ``pid`` ends (see :class:`ProcessSink`)."""
+    try:
+        pidfd: int | None = os.pidfd_open(pid)
+    except (AttributeError, OSError):
+        pidfd = None
+
+    def watch() -> None:
+        try:
+            if pidfd is not None:
+                select.select([pidfd], [], [])  # readable once the process has exited
+            else:
+                flags = os.WEXITED | os.WNOHANG | os.WNOWAIT  # never reaps (Popen does)
+                while os.waitid(os.P_PID, pid, flags) is None:
+                    time.sleep(0.5)
+        except (OSError, ValueError):
+            pass  # ChildProcessError: already reaped, so gone
+        finally:
+            if pidfd is not None:
+                os.close(pidfd)
+        sink = ref()
+        if sink is not None:
+            sink._writer_gone()
+
+    old = threading.stack_size()
+    threading.stack_size(256 << 10)  # it only waits: no 8 MB stack for mlockall to pin
+    try:
+        t = threading.Thread(target=watch, name="hil-mcaplog-watch", daemon=True)
+        t.start()
+    finally:
+        threading.stack_size(old)
+    return t
 
 
 def _detach_in_child(ref: weakref.ref) -> None:
@@ -354,6 +449,7 @@ class ThreadSink(Sink):
             self._loop()
         except Exception as exc:  # e.g. disk full: keep the error for close()
             self._error = f"{type(exc).__name__}: {exc}"
+            self._maxlen = 0  # every later put is refused and counted as dropped
             log.error("MCAP writer thread failed: %s", self._error)
 
     def _loop(self) -> None:
@@ -386,11 +482,15 @@ class ThreadSink(Sink):
             self._stream.close()
         except OSError as exc:
             self._error = self._error or f"{type(exc).__name__}: {exc}"
+        lost = len(self._queue)  # queued and never written (the thread failed)
+        if self._error:
+            self._error += f"; {lost} queued records lost"
         self._result = SinkResult(
             self.path,
             not self._error,
             records_written=summary.get("records_written", self._pump.written),
-            dropped=self._dropped,
+            dropped=self._dropped + lost,
+            lost=lost,
             counts=summary.get("counts", dict(self._mf.counts)),
             bytes=summary.get("bytes", 0),
             error=self._error,

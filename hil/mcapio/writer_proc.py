@@ -8,6 +8,12 @@ ring, sleeping on the control socket between batches; a ``close`` line or the so
 is ignored (a terminal's Ctrl-C is the parent's to handle); SIGTERM finishes the file within
 a few seconds even if the parent never closes. It drops a real-time scheduling policy and CPU pinning inherited from
 the daemon (SCHED_OTHER, all CPUs), so it never competes with the loop.
+
+It is started with ``python -P`` (the working directory is not on its import path: a ``hil``
+folder where the run was started is never imported). After each flush it publishes in the
+ring how many records are on disk, so the producer can count what a killed writer lost.
+Free space is rechecked once a second (a warning event when low); a write error (disk full)
+sends ``{"error": ...}`` on the control socket and exits with status 1, without a traceback.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ from hil.mcapio.ring import Ring
 
 IDLE_S = 0.005  # sleep between empty polls of the ring
 TERM_GRACE_S = 3.0
+SPACE_CHECK_S = 1.0  # free space on the log's file system rechecked at most this often
+LOW_SPACE_BYTES = 16 << 20  # below this: a /hil/events warning
 
 
 def normal_scheduling() -> None:
@@ -66,22 +74,53 @@ def main(argv: list[str]) -> int:
     meta = {"hil": {**args.get("run_metadata", {}), "writer": "process"}}
     if args.get("metadata"):
         meta["run"] = args["metadata"]
-    mf = McapFile(
-        stream,
-        compression=args["compression"],
-        flush_interval_s=args["flush_interval_s"],
-        metadata=meta,
-    )
-    pump = Pump(mf, lambda: ring.dropped)
-    reason = "close"
-    cpu0 = time.process_time()  # start-up (imports, metadata) is not the writer's load
-    ctl.sendall(b'{"ready": true}\n')  # header and metadata are on disk: a valid MCAP prefix
+    pump: Pump | None = None
+    try:
+        mf = McapFile(
+            stream,
+            compression=args["compression"],
+            flush_interval_s=args["flush_interval_s"],
+            metadata=meta,
+        )
+        pump = Pump(mf, lambda: ring.dropped)
+        mf.on_flush = lambda: ring.set_durable(pump.handled)  # the producer counts what is lost
+        cpu0 = time.process_time()  # start-up (imports, metadata) is not the writer's load
+        ctl.sendall(b'{"ready": true}\n')  # header and metadata are on disk: a valid MCAP prefix
+        space = _SpaceCheck(file_fd, int(args.get("low_space_bytes", LOW_SPACE_BYTES)))
+        reason = _serve(ctl, ring, pump, term_at, space)
+        while ring.drain(pump.handle, limit=1 << 30):
+            pass
+        summary = pump.finish({"close_reason": reason})
+        stream.close()
+        ring.set_durable(pump.handled)
+    except OSError as exc:  # disk full, I/O error: the file cannot be finished
+        error = f"{type(exc).__name__}: {exc}"
+        print(
+            f"hil.mcapio.writer_proc: log write failed, file unfinished: {error}", file=sys.stderr
+        )
+        with contextlib.suppress(OSError):
+            ctl.sendall(
+                json.dumps(
+                    {"error": error, "records_written": pump.written if pump else 0}
+                ).encode()
+                + b"\n"
+            )
+        os._exit(1)  # no flush of a stream that cannot be written (no second error)
+    summary["writer_cpu_s"] = time.process_time() - cpu0
+    with contextlib.suppress(OSError):
+        ctl.sendall(json.dumps(summary).encode() + b"\n")
+    return 0
+
+
+def _serve(ctl: socket.socket, ring: Ring, pump: Pump, term_at: list, space: _SpaceCheck) -> str:
+    """Write what the ring brings until close, the producer's death or SIGTERM; the reason."""
+    mf = pump.mf
     while True:
         if term_at and time.monotonic() >= term_at[0]:
-            reason = "sigterm"
-            break
+            return "sigterm"
         n = ring.drain(pump.handle)
         pump.idle()
+        space.check(pump)
         if n:
             continue
         due = mf.seconds_to_flush()
@@ -96,18 +135,36 @@ def main(argv: list[str]) -> int:
             except OSError:
                 line = b""
             if not line:
-                reason = "parent gone"
-                break
+                return "parent gone"
             if b"close" in line:
-                break
-    while ring.drain(pump.handle, limit=1 << 30):
-        pass
-    summary = pump.finish({"close_reason": reason})
-    summary["writer_cpu_s"] = time.process_time() - cpu0
-    stream.close()
-    with contextlib.suppress(OSError):
-        ctl.sendall(json.dumps(summary).encode() + b"\n")
-    return 0
+                return "close"
+
+
+class _SpaceCheck:
+    """Free space on the log's file system, rechecked at most once a second (one fstatvfs);
+    a warning event when it falls below ``low_bytes`` (again after it recovered)."""
+
+    def __init__(self, fd: int, low_bytes: int) -> None:
+        self.fd = fd
+        self.low_bytes = low_bytes
+        self.next_at = 0.0
+        self.warned = False
+
+    def check(self, pump: Pump) -> None:
+        now = time.monotonic()
+        if now < self.next_at:
+            return
+        self.next_at = now + SPACE_CHECK_S
+        try:
+            st = os.fstatvfs(self.fd)
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        if free < self.low_bytes and not self.warned:
+            self.warned = True
+            pump.disk_space_event(free)
+        elif free >= 2 * self.low_bytes:
+            self.warned = False
 
 
 if __name__ == "__main__":
