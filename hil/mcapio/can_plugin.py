@@ -11,11 +11,13 @@ put it back on a bus with :func:`frame_from_record`.
     python -m can.player -i socketcan -c vcan0 run.mcap
 
 log and play this project's files (the reader plays every /can/* frame of a daemon log, and
-opens a killed file through the recovery path).
+opens a killed file through the recovery path; a record that is not a frame is skipped and
+counted in ``MCAPReader.skipped``, with one warning).
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -27,6 +29,8 @@ from can.io.generic import MessageReader, SizedMessageWriter
 from hil.mcapio.filewriter import McapFile
 from hil.mcapio.topics import CAN_RX as RX_TOPIC
 from hil.mcapio.topics import CAN_TX as TX_TOPIC
+
+log = logging.getLogger("hil.mcapio")
 
 
 def frame_record(msg: can.Message, direction: str | None = None) -> dict:
@@ -132,9 +136,22 @@ class MCAPReader(MessageReader):
         self._log = LogReader(file)
         self._topics = topics
 
+        self.skipped = 0  # bad /can records skipped (a warning for the first)
+
     def __iter__(self) -> Iterator[can.Message]:
         for m in self._log.messages(self._topics):
-            yield frame_from_record(m.record())
+            try:
+                msg = frame_from_record(m.record())
+            except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+                self.skipped += 1
+                if self.skipped == 1:
+                    log.warning(
+                        "%s: bad %s record (seq %d) skipped: %s: %s; later bad records are "
+                        "skipped without a warning",
+                        self._log.path, m.topic, m.sequence, type(exc).__name__, exc,
+                    )  # fmt: skip
+                continue
+            yield msg
 
     def stop(self) -> None:
         pass
