@@ -281,3 +281,73 @@ def test_responses_and_error_fields_computed_here() -> None:
         "over [0.3, 30] rad/s: max |magnitude error| 1.000 dB, "
         "max |phase error| 2.000 deg; DC gain 3"
     )
+
+
+# ---- hil/control/fopi.py: the realisations' defaults and the comparison table ----
+
+
+def test_fopi_operators_take_their_documented_defaults_and_options() -> None:
+    from hil.control.fopi import make_fopi, make_operator
+
+    T = 1e-3
+    assert make_operator(0.5, T, "gl").memory == 10000
+    assert make_operator(-0.5, T, "constant_cost").memory == 10000
+    g = approx.crone1(-0.5, 0.3, 30.0, 2)  # default band (0.3, 30) rad/s, order 2, Tustin
+    assert np.array_equal(make_operator(-0.5, T, "crone1").sos, approx.discretise(g, T, "tustin"))
+    warped = make_operator(-0.5, T, "crone1", prewarp=5.0).sos
+    assert np.array_equal(warped, approx.discretise(g, T, "tustin", 5.0))
+    with pytest.raises(ValueError, match=r"realisation must be one of .*, got 'x'"):
+        make_operator(-0.5, T, "x")
+    opts = {"approx_order": 3, "band": (0.5, 20.0), "discretisation": "tustin", "prewarp": 4.0}
+    g3 = approx.oustaloup(1.0 - 0.9, 0.5, 20.0, 3)
+    law = make_fopi(0.1, 2.0, 0.9, T, realisation="oustaloup", **opts)
+    assert np.array_equal(law.pre.sos, approx.discretise(g3, T, "tustin", 4.0))
+    zoh = make_fopi(0.1, 2.0, 0.9, T, realisation="oustaloup", **(opts | {"discretisation": "zoh"}))
+    assert np.array_equal(zoh.pre.sos, approx.discretise(g3, T, "zoh"))
+    assert make_fopi(0.1, 2.0, 0.9, T, realisation="gl", memory=77).pre.memory == 77
+
+
+def test_compare_realisations_rows_recomputed_here() -> None:
+    from hil.control.fopi import compare_realisations
+    from hil.control.fractional import ConstantCostOperator, GLOperator
+
+    a, T, L = -0.5, 1e-3, 60
+    rows = compare_realisations(a, T, memory=L, prewarp=5.0)
+    names = [n for n, _ in rows]
+    assert names == [
+        "crone1 n=2 continuous",
+        "crone1 n=2 tustin",
+        "crone1 n=2 zoh",
+        "oustaloup n=2 continuous",
+        "oustaloup n=2 tustin",
+        "oustaloup n=2 zoh",
+        f"gl L/T={L}",
+        f"constant_cost L/T={L}",
+    ]
+    w = approx.band_grid(0.3, 30.0, 200)
+    got = dict(rows)
+    for kind in ("crone1", "oustaloup"):
+        g = getattr(approx, kind)(a, 0.3, 30.0, 2)
+        want = {
+            "continuous": approx.approximation_error(a, g.response(w), w, g.dc_gain),
+            "tustin": approx.approximation_error(
+                a, approx.sos_response(approx.discretise(g, T, "tustin", 5.0), w, T), w, 0.0
+            ),
+            "zoh": approx.approximation_error(
+                a, approx.sos_response(approx.discretise(g, T, "zoh"), w, T), w, 0.0
+            ),
+        }
+        for method, e in want.items():
+            row = got[f"{kind} n=2 {method}"]
+            assert row.band_rad_s == e.band_rad_s
+            assert math.isclose(row.max_mag_db, e.max_mag_db, rel_tol=1e-12)
+            assert math.isclose(row.max_phase_deg, e.max_phase_deg, rel_tol=1e-12)
+    for name, op in ((f"gl L/T={L}", GLOperator(a, T, L)), (f"constant_cost L/T={L}", None)):
+        op = op or ConstantCostOperator(a, T, L)
+        h = np.array([op.step(1.0)] + [op.step(0.0) for _ in range(L)])  # L + 1 samples
+        e = approx.approximation_error(a, approx.fir_response(h, w, T), w, op.primed_gain)
+        assert math.isclose(got[name].max_mag_db, e.max_mag_db, rel_tol=1e-12), name
+        assert math.isclose(got[name].dc_gain, op.primed_gain, rel_tol=1e-12)
+    assert len(compare_realisations(a, T, memory=L)) == 8  # order 2 by default: names above
+    with pytest.raises(ValueError, match=r"band must end below the Nyquist frequency pi/T = 3142"):
+        compare_realisations(a, T, band=(0.3, math.pi / T), memory=L)
