@@ -23,7 +23,8 @@ from plant_emulator.params import RigConfig
 SCHEMA_VERSION = 1
 
 #: size bounds (documented in the reference, checked at load; see docs in the fields)
-CPU_SETSIZE = 1024
+#: the Linux kernel's largest CONFIG_NR_CPUS
+MAX_CPUS = 8192
 #: short-memory GL: a 2(L+1) float buffer and an O(L) dot product per step (1e6: 16 MB and
 #: ~1 ms, a whole period at 1 kHz); constant_cost keeps a ring of L+1 samples, O(1) per step
 MAX_GL_MEMORY = 1_000_000
@@ -139,8 +140,8 @@ class RealtimeConfig:
     cpu_affinity: tuple[int, ...] | None = field(
         default=None,
         metadata={
-            "doc": f"CPUs the loop may run on, each 0..{CPU_SETSIZE - 1} (CPU_SETSIZE)",
-            "max_items": CPU_SETSIZE,
+            "doc": f"CPUs the loop may run on, each 0..{MAX_CPUS - 1} (the kernel's NR_CPUS maximum)",
+            "max_items": MAX_CPUS,
         },
     )
     lock_memory: bool = field(default=False, metadata={"doc": "mlockall() at start"})
@@ -169,8 +170,8 @@ class RealtimeConfig:
 
     def __post_init__(self) -> None:
         for i, cpu in enumerate(self.cpu_affinity or ()):
-            if not 0 <= cpu < CPU_SETSIZE:
-                raise ConfigError(f"cpu_affinity[{i}]", cpu, f"must be >= 0 and < {CPU_SETSIZE}")
+            if not 0 <= cpu < MAX_CPUS:
+                raise ConfigError(f"cpu_affinity[{i}]", cpu, f"must be >= 0 and < {MAX_CPUS}")
 
 
 @dataclass(frozen=True)
