@@ -1,15 +1,31 @@
 """`hil design fopi|kessler|cdm ... [--json]`: the papers' controller designs.
 
-Infeasible requests exit with status 2 and a message that states the feasible range.
+Infeasible requests exit with status 2 and a message that states the feasible range:
+arguments out of range are refused by argparse before any work (every number must be
+finite; --order and --memory are bounded so the work is), and a design whose coefficients
+come out non-finite in floating point is infeasible too, never printed as NaN. --json is
+strict JSON: a value that is not finite (a margin without a gain crossover in the searched
+range, an infinite DC gain) is null.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import math
 import sys
 
-from hil.control.design import DesignError, cdm_pid, design_fopi, kessler_pi
+import numpy as np
+
+from hil.commands.common import finite
+from hil.control.design import (
+    MARGIN_RANGE_RAD_S,
+    DesignError,
+    cdm_pid,
+    design_fopi,
+    kessler_pi,
+)
 from hil.control.fopi import compare_realisations
 
 HELP = "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14)"
@@ -24,9 +40,73 @@ Controller design from the papers (corrected forms, see docs/papers.md):
 
 --wgc is Dulf's design frequency, where |C P| = k/sqrt(1-k^2) and angle(C P) = -90 deg
 are imposed; the loop's true gain crossover and phase margin are computed and printed.
+
+--json prints strict JSON: a non-finite value is null (phase_margin_deg and
+gain_crossover_rad_s when |L| does not cross 1 within 1e-4..1e6 rad/s, the range searched;
+an approx row's dc_gain when infinite). Non-finite coefficients are an error (status 2).
 """
 
 EXIT_INFEASIBLE = 2
+#: crone1 pairs / Oustaloup N: the config's fopi approx_order bound; beyond it the
+#: approximant's polynomials lose their digits and the work grows without need
+MAX_ORDER = 10
+#: GL memory for `design approx`: its error analysis holds 200 x L complex values
+#: (0.3 GB at the bound) and runs the operators L + 1 steps of O(L)
+MAX_MEMORY = 100_000
+JSON_HELP = "print strict JSON (non-finite values as null)"
+
+
+def _number(option: str, what: str, *, gt=None, lt=None, ge=None, le=None, unit: str = ""):
+    """An argparse ``type=``: a finite float within the bounds, else a message stating them."""
+    lo = (">", gt) if gt is not None else ((">=", ge) if ge is not None else None)
+    hi = ("<", lt) if lt is not None else (("<=", le) if le is not None else None)
+    unit = f" {unit}" if unit else ""
+    if lo and hi:
+        flip = {">": "<", ">=": "<="}
+        cond = f"satisfy {lo[1]:g} {flip[lo[0]]} {what} {hi[0]} {hi[1]:g}{unit}"
+    elif lo or hi:
+        op, b = lo or hi
+        cond = f"be {op} {b:g}{unit}"
+    else:
+        cond = "be finite"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        ok = math.isfinite(v)
+        ok = ok and (gt is None or v > gt) and (ge is None or v >= ge)
+        ok = ok and (lt is None or v < lt) and (le is None or v <= le)
+        if not ok:
+            raise argparse.ArgumentTypeError(f"{what} must {cond} (finite), got {text}")
+        return v
+
+    parse.__name__ = option
+    return parse
+
+
+def _count(option: str, what: str, lo: int, hi: int):
+    """An argparse ``type=``: an integer in lo..hi."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer {lo}..{hi}, got {text!r}")
+        return v
+
+    parse.__name__ = option
+    return parse
+
+
+_W_LO, _W_HI = MARGIN_RANGE_RAD_S
+_GAIN = _number("--plant-gain", "plant gain", gt=0)
+_TAU = _number("--plant-tau", "plant time constant", gt=0, unit="s")
+_BAND = _number("--band", "band edge", gt=0, unit="rad/s")
+_ORDER = _count("--order", "order", 1, MAX_ORDER)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,19 +114,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f = sub.add_parser(
         "fopi", help="Dulf's optimum-magnitude FO-PI Kp + Ki/s^alpha for K/(T s + 1)"
     )
-    f.add_argument("--plant-gain", type=float, required=True, metavar="K")
-    f.add_argument("--plant-tau", type=float, required=True, metavar="T", help="time constant, s")
-    f.add_argument("--wgc", type=float, required=True, metavar="W", help="design frequency, rad/s")
+    f.add_argument("--plant-gain", type=_GAIN, required=True, metavar="K", help="> 0")
+    f.add_argument(
+        "--plant-tau", type=_TAU, required=True, metavar="T", help="time constant, s (> 0)"
+    )
+    f.add_argument(
+        "--wgc",
+        type=_number("--wgc", "design frequency", ge=_W_LO, le=_W_HI, unit="rad/s"),
+        required=True,
+        metavar="W",
+        help=f"design frequency, rad/s ({_W_LO:g}..{_W_HI:g}: the range the margins are searched in)",
+    )
     f.add_argument(
         "--alpha",
-        type=float,
+        type=_number("--alpha", "alpha", gt=0, lt=2),
         required=True,
         metavar="A",
-        help="fractional order (free choice above alpha_min)",
+        help="fractional order (free choice above alpha_min, < 2)",
     )
     f.add_argument(
         "--k",
-        type=float,
+        type=_number("--k", "k", gt=0, lt=1),
         required=True,
         metavar="KAPPA",
         help="closed-loop magnitude at W, 0 < k < 1",
@@ -56,24 +144,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     f.add_argument(
         "--order",
-        type=int,
+        type=_ORDER,
         default=2,
         metavar="N",
-        help="crone1: zero/pole pairs; oustaloup: N (2N+1 pairs); default 2",
+        help=f"crone1: zero/pole pairs; oustaloup: N (2N+1 pairs); 1..{MAX_ORDER}, default 2",
     )
     f.add_argument(
         "--band",
-        type=float,
+        type=_BAND,
         nargs=2,
         metavar=("WB", "WH"),
-        help="approximation band, rad/s (default W/10, 10 W)",
+        help="approximation band, rad/s, 0 < WB < WH (default W/10, 10 W)",
     )
-    f.add_argument("--json", action="store_true")
+    f.add_argument("--json", action="store_true", help=JSON_HELP)
     f.set_defaults(_run=run_fopi)
     k = sub.add_parser("kessler", help="Kessler's optimum-magnitude PI 1/(Ti s) for K/(T s + 1)")
-    k.add_argument("--plant-gain", type=float, required=True, metavar="K")
-    k.add_argument("--plant-tau", type=float, required=True, metavar="T")
-    k.add_argument("--json", action="store_true")
+    k.add_argument("--plant-gain", type=_GAIN, required=True, metavar="K", help="> 0")
+    k.add_argument("--plant-tau", type=_TAU, required=True, metavar="T", help="s (> 0)")
+    k.add_argument("--json", action="store_true", help=JSON_HELP)
     k.set_defaults(_run=run_kessler)
     ap = sub.add_parser(
         "approx",
@@ -81,38 +169,67 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     ap.add_argument(
         "--exponent",
-        type=float,
+        type=_number("--exponent", "exponent", gt=-1, lt=1),
         required=True,
         metavar="A",
-        help="s^A: -0.95 for Dulf's integral, 0.05 for its split part",
+        help="s^A, -1 < A < 1: -0.95 for Dulf's integral, 0.05 for its split part",
     )
     ap.add_argument(
         "--band",
-        type=float,
+        type=_BAND,
         nargs=2,
         default=(0.3, 30.0),
         metavar=("WB", "WH"),
-        help="rad/s (default 0.3 30)",
+        help="rad/s, 0 < WB < WH < pi/T (default 0.3 30)",
     )
     ap.add_argument(
-        "--order", type=int, default=2, metavar="N", help="crone1 pairs / Oustaloup N (default 2)"
+        "--order",
+        type=_ORDER,
+        default=2,
+        metavar="N",
+        help=f"crone1 pairs / Oustaloup N, 1..{MAX_ORDER} (default 2)",
     )
-    ap.add_argument("--period", type=float, default=0.001, metavar="T", help="s (default 0.001)")
+    ap.add_argument(
+        "--period",
+        type=_number("--period", "period", gt=0, unit="s"),
+        default=0.001,
+        metavar="T",
+        help="s, > 0 (default 0.001)",
+    )
     ap.add_argument(
         "--memory",
-        type=int,
+        type=_count("--memory", "GL memory", 1, MAX_MEMORY),
         default=10000,
         metavar="L",
-        help="GL memory in samples (default 10000)",
+        help=f"GL memory in samples, 1..{MAX_MEMORY} (default 10000)",
     )
-    ap.add_argument("--prewarp", type=float, metavar="W", help="Tustin prewarp frequency, rad/s")
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--prewarp",
+        type=_number("--prewarp", "prewarp frequency", gt=0, unit="rad/s"),
+        metavar="W",
+        help="Tustin prewarp frequency, rad/s, 0 < W < pi/T",
+    )
+    ap.add_argument(
+        "--json",
+        action="store_true",
+        help=JSON_HELP + " (dc_gain null: infinite); a non-finite error is status 2",
+    )
     ap.set_defaults(_run=run_approx)
     c = sub.add_parser("cdm", help="CDM PID of Ma & Hori eq. (14) on the two-inertia model")
     for name in ("jm", "jg", "jl"):
-        c.add_argument(f"--{name}", type=float, required=True, help="kg m^2")
-    c.add_argument("--ks", type=float, required=True, help="shaft stiffness, Nm/rad")
-    c.add_argument("--json", action="store_true")
+        c.add_argument(
+            f"--{name}",
+            type=_number(f"--{name}", name, gt=0, unit="kg m^2"),
+            required=True,
+            help="kg m^2 (> 0)",
+        )
+    c.add_argument(
+        "--ks",
+        type=_number("--ks", "ks", gt=0, unit="Nm/rad"),
+        required=True,
+        help="shaft stiffness, Nm/rad (> 0)",
+    )
+    c.add_argument("--json", action="store_true", help=JSON_HELP)
     c.set_defaults(_run=run_cdm)
 
 
@@ -120,11 +237,35 @@ def run(args: argparse.Namespace) -> int:  # pragma: no cover - subcommands set 
     return EXIT_INFEASIBLE
 
 
+#: what a design may raise for an impossible request: DesignError and ValueError (with
+#: numpy's LinAlgError), and floating-point range errors (1/0, overflow) at extreme inputs
+INFEASIBLE = (DesignError, ValueError, ArithmeticError, np.linalg.LinAlgError)
+
+
 def _fail(args: argparse.Namespace, exc: Exception) -> int:
-    print(f"hil design {args.design_command}: infeasible: {exc}", file=sys.stderr)
+    why = str(exc)
+    if isinstance(exc, ArithmeticError):
+        why = f"out of floating-point range ({type(exc).__name__}: {exc})"
+    print(f"hil design {args.design_command}: infeasible: {why}", file=sys.stderr)
     return EXIT_INFEASIBLE
 
 
+def _quiet(run):
+    """No numpy floating-point warnings on stderr: a broken design is reported as such."""
+
+    @functools.wraps(run)
+    def wrapped(args: argparse.Namespace) -> int:
+        with np.errstate(all="ignore"):
+            return run(args)
+
+    return wrapped
+
+
+def _dump(value) -> None:
+    print(json.dumps(finite(value), indent=2, allow_nan=False))
+
+
+@_quiet
 def run_fopi(args: argparse.Namespace) -> int:
     try:
         d = design_fopi(
@@ -137,11 +278,11 @@ def run_fopi(args: argparse.Namespace) -> int:
             order=args.order,
             band=tuple(args.band) if args.band else None,
         )
-    except (DesignError, ValueError) as exc:
+    except INFEASIBLE as exc:
         return _fail(args, exc)
     out = d.as_dict()
     if args.json:
-        print(json.dumps(out, indent=2))
+        _dump(out)
         return 0
     print(f"FO-PI C(s) = Kp + Ki/s^alpha for {args.plant_gain:g}/({args.plant_tau:g} s + 1)")
     print(
@@ -172,13 +313,14 @@ def run_fopi(args: argparse.Namespace) -> int:
     return 0
 
 
+@_quiet
 def run_kessler(args: argparse.Namespace) -> int:
     try:
         d = kessler_pi(args.plant_gain, args.plant_tau)
-    except (DesignError, ValueError) as exc:
+    except INFEASIBLE as exc:
         return _fail(args, exc)
     if args.json:
-        print(json.dumps(d, indent=2))
+        _dump(d)
     else:
         print(f"Kessler PI C(s) = 1/(Ti s): Ti = {d['ti']:.6g} s (Ki = {d['ki']:.8g})")
         print(
@@ -187,19 +329,21 @@ def run_kessler(args: argparse.Namespace) -> int:
     return 0
 
 
+@_quiet
 def run_cdm(args: argparse.Namespace) -> int:
     try:
         d = cdm_pid(args.jm, args.jg, args.jl, args.ks)
-    except (DesignError, ValueError) as exc:
+    except INFEASIBLE as exc:
         return _fail(args, exc)
     if args.json:
-        print(json.dumps(d, indent=2))
+        _dump(d)
     else:
         print("CDM PID (Ma & Hori eq. 14, two-inertia J_M = Jm + Jg, J_L = Jl):")
         print(f"  Kp = {d['kp']:.6g}   Ki = {d['ki']:.6g}   Kd = {d['kd']:.6g}")
     return 0
 
 
+@_quiet
 def run_approx(args: argparse.Namespace) -> int:
     try:
         rows = compare_realisations(
@@ -210,22 +354,26 @@ def run_approx(args: argparse.Namespace) -> int:
             memory=args.memory,
             prewarp=args.prewarp,
         )
-    except (DesignError, ValueError) as exc:
+        for name, e in rows:
+            if not (math.isfinite(e.max_mag_db) and math.isfinite(e.max_phase_deg)):
+                raise DesignError(
+                    f"{name}: its error against (jw)^{args.exponent:g} is not finite "
+                    f"(max |mag| {e.max_mag_db}, max |phase| {e.max_phase_deg}): the "
+                    "approximant breaks down in floating point at this order, band and period"
+                )
+    except INFEASIBLE as exc:
         return _fail(args, exc)
     if args.json:
-        print(
-            json.dumps(
-                [
-                    {
-                        "realisation": name,
-                        "max_mag_db": e.max_mag_db,
-                        "max_phase_deg": e.max_phase_deg,
-                        "dc_gain": e.dc_gain,
-                    }
-                    for name, e in rows
-                ],
-                indent=2,
-            )
+        _dump(
+            [
+                {
+                    "realisation": name,
+                    "max_mag_db": e.max_mag_db,
+                    "max_phase_deg": e.max_phase_deg,
+                    "dc_gain": e.dc_gain,
+                }
+                for name, e in rows
+            ]
         )
         return 0
     wb, wh = args.band

@@ -10,7 +10,9 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from hil.commands.common import finite
 from hil.config import load_config
+from hil.schema import ConfigError
 from plant_emulator.models import Chain, chain_from_params, linear_model
 
 HELP = "the rig's linear model: transfer function, poles, resonances"
@@ -18,7 +20,9 @@ DESCRIPTION = (
     "Linear model of the configured rig from the drive command (its unit: Nm, normalised or V)"
     " to the motor speed (rad/s), backlash in contact, drive lag included. Resonances and"
     " anti-resonances are the natural frequencies |p| of the complex pole and zero pairs"
-    " (rigid-body mode left out)."
+    " (rigid-body mode left out). --json is strict JSON: dc_gain is null for a rigid-body"
+    " integrator; a model whose numbers are not finite in floating point (parameters at"
+    " extreme scales) is a config error (status 2), never NaN."
 )
 
 
@@ -26,7 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="model_command", metavar="ACTION", required=True)
     info = sub.add_parser("info", help="transfer function, poles, zeros, resonances, DC gain")
     info.add_argument("config", help="YAML experiment config (its rig: section)")
-    info.add_argument("--json", action="store_true", help="print JSON")
+    info.add_argument(
+        "--json", action="store_true", help="print strict JSON (non-finite values as null)"
+    )
     info.set_defaults(_run=run_info)
 
 
@@ -68,9 +74,50 @@ def _pairs(roots: np.ndarray, tol: float) -> list[float]:
     return sorted(float(abs(r)) for r in roots if r.imag > tol * max(abs(r), 1.0))
 
 
+def _numbers(value):
+    if isinstance(value, float):
+        yield value
+    elif isinstance(value, list | tuple):
+        for v in value:
+            yield from _numbers(v)
+
+
 def model_info(chain: Chain) -> dict:
-    """Everything `hil model info` prints, as plain data."""
+    """Everything `hil model info` prints, as plain data.
+
+    A model whose matrices, coefficients, roots or gains are not finite in floating point,
+    or whose eigenvalues do not converge (parameters at extreme scales), is a
+    :class:`ConfigError` on ``rig.model``.
+    """
+    try:
+        with np.errstate(all="ignore"):
+            out = _model_info(chain)
+    except (np.linalg.LinAlgError, ArithmeticError, ValueError) as exc:
+        raise ConfigError(
+            "rig.model",
+            chain.description,
+            f"the linear model cannot be computed in floating point ({type(exc).__name__}: "
+            f"{exc}); parameters at extreme scales?",
+        ) from None
+    bad = [
+        k
+        for k in ("numerator", "denominator", "poles", "zeros", "dc_gain", "integrator_gain")
+        if any(not math.isfinite(x) for x in _numbers(out.get(k)))
+    ]
+    if bad:
+        raise ConfigError(
+            "rig.model",
+            chain.description,
+            f"the linear model is not finite in floating point ({', '.join(bad)}); "
+            "parameters at extreme scales?",
+        )
+    return out
+
+
+def _model_info(chain: Chain) -> dict:
     a, b, c, d = linear_model(chain)
+    if not np.all(np.isfinite(a)) or not np.all(np.isfinite(b)):
+        raise ValueError("the state-space matrices are not finite")
     poles = np.sort_complex(np.linalg.eigvals(a))
     zeros = _zeros(a, b, c, d)
     scale = max(float(np.max(np.abs(poles))), 1.0)
@@ -140,7 +187,7 @@ def run_info(args: argparse.Namespace) -> int:
     chain = chain_from_params(cfg.rig.model, cfg.rig.drive)
     info = model_info(chain)
     if args.json:
-        print(json.dumps(info, indent=2))
+        print(json.dumps(finite(info), indent=2, allow_nan=False))
         return 0
     print(f"rig: {cfg.rig.model.type}: {info['description']}")
     print(

@@ -31,6 +31,18 @@ class DesignError(ValueError):
     """An infeasible design request; the message states the feasible range."""
 
 
+#: where :func:`loop_margins` searches the gain crossover by default, rad/s
+MARGIN_RANGE_RAD_S = (1e-4, 1e6)
+
+
+def _check_finite(what: str, **values: float) -> None:
+    """A design whose numbers overflow or vanish in floating point is infeasible, not NaN."""
+    bad = {k: v for k, v in values.items() if not math.isfinite(v)}
+    if bad:
+        shown = ", ".join(f"{k} = {v}" for k, v in bad.items())
+        raise DesignError(f"{what} not finite in floating point ({shown}): inputs out of range")
+
+
 @dataclass(frozen=True)
 class LoopMargins:
     gain_crossover_rad_s: float
@@ -46,7 +58,9 @@ def fopi_response(kp: float, ki: float, alpha: float) -> Callable[[np.ndarray], 
 
 
 def loop_margins(
-    loop: Callable[[np.ndarray], np.ndarray], w_lo: float = 1e-4, w_hi: float = 1e6
+    loop: Callable[[np.ndarray], np.ndarray],
+    w_lo: float = MARGIN_RANGE_RAD_S[0],
+    w_hi: float = MARGIN_RANGE_RAD_S[1],
 ) -> LoopMargins:
     """Gain crossover (the highest frequency where |L| falls through 1) and phase margin."""
     w = np.geomspace(w_lo, w_hi, 4000)
@@ -83,7 +97,7 @@ def dulf_gains(gain: float, tau: float, wgc: float, alpha: float, k: float) -> t
     if not (0 < k < 1):
         raise DesignError(f"k must satisfy 0 < k < 1 (closed-loop magnitude at w), got {k}")
     a_min = dulf_alpha_min(tau, wgc)
-    if not (a_min <= alpha < 2):
+    if not (a_min <= alpha < 2 and alpha > 0):
         raise DesignError(
             f"alpha = {alpha} cannot reach angle(C P) = -90 deg at w = {wgc} rad/s with Kp >= 0: "
             f"feasible range {a_min:.6f} <= alpha < 2 (alpha_min = 1 - (2/pi) atan(w T))"
@@ -94,6 +108,7 @@ def dulf_gains(gain: float, tau: float, wgc: float, alpha: float, k: float) -> t
     wa = wgc ** (-alpha)
     ki = -m * math.sin(phi) / (wa * math.sin(alpha * math.pi / 2))
     kp = m * math.cos(phi) - ki * wa * math.cos(alpha * math.pi / 2)
+    _check_finite("FO-PI gains", kp=kp, ki=ki)
     return kp, ki
 
 
@@ -162,7 +177,13 @@ def design_fopi(
         err = approx.approximation_error(
             -alpha, g.response(approx.band_grid(wb, wh)), approx.band_grid(wb, wh), g.dc_gain
         )
+        _check_finite(
+            f"{approx_kind} approximant over [{wb:g}, {wh:g}] rad/s (order {order})",
+            **{f"num[{i}]": float(x) for i, x in enumerate(num)},
+            **{f"den[{i}]": float(x) for i, x in enumerate(den)},
+        )
         dc = float(num[-1] / den[-1])
+        _check_finite("the approximant's DC gain", dc_gain=dc)
         ap = {
             "kind": approx_kind,
             "order": order,
@@ -185,12 +206,18 @@ def kessler_pi(gain: float, tau: float) -> dict:
     """Kessler's optimum magnitude: C = 1/(Ti s), Ti = 2 K T; and its true phase margin."""
     _check_plant(gain, tau)
     ti = 2.0 * gain * tau
+    if not (math.isfinite(ti) and ti > 0):
+        raise DesignError(
+            f"Ti = 2 K T = {ti} is out of floating-point range (K = {gain}, T = {tau})"
+        )
     plant = first_order_plant(gain, tau)
     m = loop_margins(lambda w: plant(w) / (1j * np.asarray(w) * ti))
+    ki = 1.0 / ti
+    _check_finite("Kessler PI", ki=ki)
     return {
         "ti": ti,
         "kp": 0.0,
-        "ki": 1.0 / ti,
+        "ki": ki,
         "phase_margin_deg": m.phase_margin_deg,
         "gain_crossover_rad_s": m.gain_crossover_rad_s,
     }
@@ -201,8 +228,10 @@ def cdm_pid(jm: float, jg: float, jl: float, ks: float) -> dict:
     for name, v in (("jm", jm), ("jg", jg), ("jl", jl), ("ks", ks)):
         if not (math.isfinite(v) and v > 0):
             raise DesignError(f"{name} must be > 0, got {v}")
-    return {
+    out = {
         "kp": 10.0 * math.sqrt(2.0) / 11.0 * math.sqrt(jl * ks),
         "ki": 4.0 / 11.0 * ks,
         "kd": 5.0 / 11.0 * jl - (jm + jg),
     }
+    _check_finite("CDM gains", **out)
+    return out
