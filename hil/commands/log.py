@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from dataclasses import asdict
 from pathlib import Path
 
@@ -14,8 +15,11 @@ DESCRIPTION = """\
 MCAP log tools.
 
   info FILE             channels, message counts, duration, seq and time gaps, drops
-  recover FILE [-o OUT] write every complete chunk of a killed run's FILE to a valid MCAP
-                        (default OUT: beside FILE, ending .recovered.mcap) and say what was lost
+  recover FILE [-o OUT] write every intact chunk of FILE (killed, or with corrupted chunks)
+                        to a valid MCAP (default OUT: beside FILE, ending .recovered.mcap)
+                        and say what was lost; OUT is written to a temporary file beside it
+                        and renamed when done (a failed recover leaves nothing); OUT that
+                        is FILE itself, also through a link, is refused
 
 Every reader in this project (replay, report, info) opens an unfinished file through the
 recovery path; `recover` writes the result out for other tools (Foxglove, the mcap CLI).
@@ -60,10 +64,14 @@ def run_recover(args: argparse.Namespace) -> int:
 
     src = _existing(args.file)
     out = Path(args.output) if args.output else recovered_path(src)
+    if out.exists() and os.path.samefile(out, src):
+        raise ConfigError("-o", str(out), "is the same file as FILE (a link to it); choose another")
     if out.exists() and not args.force:
         raise ConfigError("-o", str(out), "exists; pass --force to overwrite")
     try:
-        report = recover(src, out, overwrite=args.force)
+        report = recover(src, out, overwrite=args.force)  # a temporary file, renamed when done
+    except FileExistsError:
+        raise ConfigError("-o", str(out), "exists; pass --force to overwrite") from None
     except ValueError as exc:
         raise ConfigError("FILE", args.file, str(exc)) from None
     if args.json:

@@ -45,6 +45,8 @@ class LogInfo:
     metadata: dict[str, dict[str, str]]
     dropped: int | None
     recovery_note: str = ""
+    chunks_bad: int = 0  # chunks skipped (CRC, decompression or framing failure)
+    messages_lost: dict[str, int] = field(default_factory=dict)  # in those chunks, by topic
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -147,7 +149,21 @@ def log_info(path: str | Path) -> LogInfo:
     close = meta.get("hil.log_close", {})
     dropped = int(close["dropped"]) if "dropped" in close else (drop_events or None)
     note = ""
-    if not reader.complete and reader.report is not None:
-        note = reader.report.summary() + "\n  write a valid copy with: hil log recover " + str(path)
+    rep = reader.report
+    damaged = rep is not None and (rep.chunks_bad or rep.bad_records or rep.skipped_bytes)
+    if rep is not None and (not reader.complete or damaged):
+        note = rep.summary() + "\n  write a valid copy with: hil log recover " + str(path)
     size = Path(path).stat().st_size
-    return LogInfo(str(path), reader.complete, size, start, duration, infos, meta, dropped, note)
+    return LogInfo(
+        str(path),
+        reader.complete,
+        size,
+        start,
+        duration,
+        infos,
+        meta,
+        dropped,
+        note,
+        chunks_bad=rep.chunks_bad if rep else 0,
+        messages_lost=dict(rep.messages_lost) if rep else {},
+    )

@@ -10,17 +10,19 @@ run's log reads instead of failing.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
+import mmap
 import os
 import struct
+import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
     Channel,
@@ -40,6 +42,7 @@ MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 _OPHEAD = struct.Struct("<BQ")
 _FOOTER_TAIL = 1 + 8 + 20 + len(MAGIC)  # footer record + closing magic
 _CHUNK_TIMES = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
+_U64 = struct.Struct("<Q")
 
 
 @dataclass
@@ -73,6 +76,10 @@ class SalvageReport:
     last_log_time_ns: int | None = None
     torn_record: str = ""  # opcode name of the torn tail record, if any
     torn_chunk_span_ns: tuple[int, int] | None = None  # log times the torn chunk held
+    bad_records: int = 0  # records outside chunks that did not parse (skipped)
+    skipped_bytes: int = 0  # bytes passed over to resynchronise after a bad record length
+    messages_lost: dict[str, int] = field(default_factory=dict)  # in skipped chunks (by index)
+    indexed: bool = False  # read through the summary's chunk index (a finished file)
     notes: list[str] = field(default_factory=list)
     topics: dict[int, str] = field(default_factory=dict, repr=False)  # channel id -> topic
 
@@ -101,8 +108,18 @@ class SalvageReport:
                 "(at most one flush interval, 0.5 s by default)"
             )
         if self.chunks_bad:
-            lines.append(f"  {self.chunks_bad} chunks failed their CRC or decompression (skipped)")
-        lines.extend(f"  {n}" for n in self.notes)
+            lines.append(
+                f"  {self.chunks_bad} chunk{'s' if self.chunks_bad != 1 else ''} failed their "
+                "CRC, decompression or framing (skipped)"
+            )
+        if self.messages_lost:
+            per = ", ".join(f"{t} {n}" for t, n in sorted(self.messages_lost.items()))
+            lines.append(f"  lost with them: {sum(self.messages_lost.values())} messages ({per})")
+        if self.bad_records:
+            lines.append(f"  {self.bad_records} records did not parse (skipped)")
+        if self.skipped_bytes:
+            lines.append(f"  {self.skipped_bytes} bytes skipped to the next intact chunk")
+        lines.extend(f"  {n}" for n in self.notes[:20])
         return "\n".join(lines)
 
 
@@ -129,11 +146,19 @@ def is_complete(path: str | Path) -> bool:
     return tail[-8:] == MAGIC and tail[0] == Opcode.FOOTER
 
 
-def salvage(path: str | Path, report: SalvageReport | None = None) -> Iterator[object]:
-    """Every complete top-level record of ``path`` in file order; chunks broken up.
+def salvage(
+    path: str | Path, report: SalvageReport | None = None, *, with_messages: bool = True
+) -> Iterator[object]:
+    """Every intact top-level record of ``path`` in file order; chunks broken up.
 
-    Yields Header, Schema, Channel, Message, Metadata and Attachment records. Fills
-    ``report`` as it goes (complete once the generator is exhausted).
+    Yields Header, Schema, Channel, Message, Metadata and Attachment records. A finished
+    file whose summary is intact is read through its chunk index (a bad chunk, even one
+    whose length field is broken, is skipped and its messages counted as lost); any other
+    file is walked record by record: a chunk failing its CRC or decompression and a record
+    that does not parse are skipped, and a record length running past the end of the file
+    resynchronises at the next intact chunk (or is the torn tail). Fills ``report`` as it
+    goes (complete once the generator is exhausted). ``with_messages`` False skips the
+    chunks of an indexed read (channels and metadata only).
     """
     report = report if report is not None else SalvageReport(str(path))
     report.path = str(path)
@@ -148,46 +173,190 @@ def salvage(path: str | Path, report: SalvageReport | None = None) -> Iterator[o
                 report.good_bytes = 0
                 return
             raise ValueError(f"{path}: not an MCAP file (bad magic)")
-        pos = report.good_bytes = 8
-        while pos + 9 <= size:
-            opcode, length = _OPHEAD.unpack(f.read(9))
-            if pos + 9 + length > size:
-                report.torn_record = _opname(opcode)
-                if opcode == Opcode.CHUNK:
-                    head = f.read(_CHUNK_TIMES.size)
-                    if len(head) == _CHUNK_TIMES.size:
-                        start, end, _, _ = _CHUNK_TIMES.unpack(head)
-                        report.torn_chunk_span_ns = (start, end)
-                break
-            body = f.read(length)
-            pos += 9 + length
-            report.good_bytes = pos
-            if opcode == Opcode.FOOTER:
-                report.complete = f.read(8) == MAGIC
-                if report.complete:
-                    report.good_bytes = pos + 8
-                break
-            if opcode == Opcode.MESSAGE:
-                yield from _messages([Message.read(_stream(body), length)], report)
-                continue
-            reader = _READERS.get(opcode)
-            if reader is None:
-                continue  # indexes, statistics, data end: rebuilt by the writer
-            rec = reader(_stream(body))
-            if isinstance(rec, Chunk):
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception as exc:  # CRC or decompression failure: skip, keep going
-                    report.chunks_bad += 1
-                    report.notes.append(f"chunk at byte {pos - 9 - length} skipped: {exc}")
-                    continue
-                report.chunks_ok += 1
-                yield from _messages(inner, report)
+        summary = _summary(f) if is_complete(path) else None
+        if summary is not None:
+            yield from _indexed(f, size, summary, report, with_messages)
+            return
+        yield from _walk(f, size, report)
+
+
+def _summary(f) -> object | None:
+    """The summary of a finished file, or None when it cannot be read (then: walk)."""
+    from mcap.reader import SeekingReader
+
+    try:
+        f.seek(0)
+        summary = SeekingReader(f, validate_crcs=True).get_summary()
+    except Exception:
+        return None
+    stats = summary.statistics if summary is not None else None
+    if summary is None or (stats and stats.chunk_count != len(summary.chunk_indexes)):
+        return None
+    return summary
+
+
+def _read_at(f, offset: int, length: int) -> tuple[int, bytes]:
+    f.seek(offset)
+    raw = f.read(length)
+    if len(raw) < 9:
+        raise ValueError("record beyond the end of the file")
+    opcode, n = _OPHEAD.unpack_from(raw)
+    if 9 + n != len(raw):
+        raise ValueError(f"record length {n} does not match the index ({length - 9})")
+    return opcode, raw[9:]
+
+
+def _indexed(f, size: int, summary, report: SalvageReport, with_messages: bool) -> Iterator[object]:
+    report.indexed = True
+    f.seek(8)
+    opcode, n = _OPHEAD.unpack(f.read(9))
+    if opcode == Opcode.HEADER:
+        yield Header.read(_stream(f.read(n)))
+    yield from _messages(summary.schemas.values(), report)
+    yield from _messages(summary.channels.values(), report)
+    items: list[tuple[int, int, object]] = []
+    if with_messages:
+        items += [(ci.chunk_start_offset, 0, ci) for ci in summary.chunk_indexes]
+    items += [(mi.offset, 1, mi) for mi in summary.metadata_indexes]
+    items += [(ai.offset, 2, ai) for ai in summary.attachment_indexes]
+    items.sort(key=lambda x: x[0])
+    lost: dict[int, int] = {}
+    for offset, kind, idx in items:
+        try:
+            if kind == 0:
+                opcode, body = _read_at(f, offset, idx.chunk_length)
+                if opcode != Opcode.CHUNK:
+                    raise ValueError(f"{_opname(opcode)} where the index has a chunk")
+                inner = breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
             else:
-                yield from _messages([rec], report)
+                opcode, body = _read_at(f, offset, idx.length)
+                rec = _READERS[Opcode.METADATA if kind == 1 else Opcode.ATTACHMENT](_stream(body))
+        except Exception as exc:
+            if kind == 0:
+                report.chunks_bad += 1
+                for cid, n in _index_counts(f, idx).items():
+                    lost[cid] = lost.get(cid, 0) + n
+                report.notes.append(f"chunk at byte {offset} skipped: {type(exc).__name__}: {exc}")
+            else:
+                report.bad_records += 1
+                report.notes.append(f"record at byte {offset} skipped: {type(exc).__name__}: {exc}")
+            continue
+        if kind == 0:
+            report.chunks_ok += 1
+            yield from _messages(inner, report)
         else:
-            if pos < size:
-                report.torn_record = "record header"
+            yield from _messages([rec], report)
+    if lost:
+        report.messages_lost = {
+            report.topics.get(cid, f"<channel {cid}>"): n for cid, n in sorted(lost.items())
+        }
+    report.complete = True
+    report.good_bytes = size
+
+
+def _index_counts(f, ci) -> dict[int, int]:
+    """channel id -> messages a chunk held, from its message index records (after it)."""
+    out: dict[int, int] = {}
+    for cid, offset in ci.message_index_offsets.items():
+        try:
+            f.seek(offset)
+            opcode, n = _OPHEAD.unpack(f.read(9))
+            body = f.read(n)
+            if opcode != Opcode.MESSAGE_INDEX or len(body) < 6:
+                continue
+            (length,) = struct.unpack_from("<I", body, 2)
+            out[cid] = length // 16
+        except (struct.error, OSError):
+            continue
+    return out
+
+
+def _walk(f, size: int, report: SalvageReport) -> Iterator[object]:
+    """Record by record from byte 8 (an unfinished file, or a finished one without summary)."""
+    pos = report.good_bytes = 8
+    f.seek(pos)
+    while pos + 9 <= size:
+        opcode, length = _OPHEAD.unpack(f.read(9))
+        if pos + 9 + length > size or opcode == 0:
+            nxt = _next_chunk(f, pos + 1, size)
+            if nxt is not None:
+                report.skipped_bytes += nxt - pos
+                report.notes.append(
+                    f"bad {_opname(opcode)} record at byte {pos} (length {length}): "
+                    f"resumed at the chunk at byte {nxt}"
+                )
+                pos = nxt
+                f.seek(pos)
+                continue
+            report.torn_record = _opname(opcode)
+            if opcode == Opcode.CHUNK:
+                f.seek(pos + 9)
+                head = f.read(_CHUNK_TIMES.size)
+                if len(head) == _CHUNK_TIMES.size:
+                    start, end, _, _ = _CHUNK_TIMES.unpack(head)
+                    report.torn_chunk_span_ns = (start, end)
+            break
+        body = f.read(length)
+        start_pos = pos
+        pos += 9 + length
+        report.good_bytes = pos
+        if opcode == Opcode.FOOTER:
+            report.complete = f.read(8) == MAGIC
+            if report.complete:
+                report.good_bytes = pos + 8
+            break
+        reader = Message.read if opcode == Opcode.MESSAGE else _READERS.get(opcode)
+        if reader is None:
+            continue  # indexes, statistics, data end: rebuilt by the writer
+        try:
+            rec = (
+                reader(_stream(body), length) if opcode == Opcode.MESSAGE else reader(_stream(body))
+            )
+        except Exception as exc:  # a record that does not parse (zero length, garbage)
+            report.bad_records += 1
+            report.notes.append(
+                f"{_opname(opcode)} record at byte {start_pos} skipped: {type(exc).__name__}: {exc}"
+            )
+            continue
+        if isinstance(rec, Chunk):
+            try:
+                inner = breakup_chunk(rec, validate_crc=True)
+            except Exception as exc:  # CRC or decompression failure: skip, keep going
+                report.chunks_bad += 1
+                report.notes.append(f"chunk at byte {start_pos} skipped: {exc}")
+                continue
+            report.chunks_ok += 1
+            yield from _messages(inner, report)
+        else:
+            yield from _messages([rec], report)
+    else:
+        if pos < size:
+            report.torn_record = "record header"
+
+
+_COMPRESSIONS = (b"", b"zstd", b"lz4")
+
+
+def _next_chunk(f, start: int, size: int) -> int | None:
+    """The offset of the next intact chunk record at or after ``start`` (its framing and
+    CRC check), or None."""
+    with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        at = start
+        while True:
+            at = mm.find(b"\x06", at, size)
+            if at < 0 or at + 9 + 36 > size:
+                return None
+            length = _U64.unpack_from(mm, at + 1)[0]
+            if at + 9 + length <= size and length >= 36:
+                clen = struct.unpack_from("<I", mm, at + 9 + 28)[0]
+                if clen <= 4 and bytes(mm[at + 9 + 32 : at + 9 + 32 + clen]) in _COMPRESSIONS:
+                    try:
+                        chunk = Chunk.read(_stream(bytes(mm[at + 9 : at + 9 + length])))
+                        breakup_chunk(chunk, validate_crc=True)
+                        return at
+                    except Exception:
+                        pass
+            at += 1
 
 
 def _opname(opcode: int) -> str:
@@ -227,66 +396,101 @@ def recovered_path(path: str | Path) -> Path:
 def recover(
     path: str | Path, out: str | Path | None = None, *, overwrite: bool = False
 ) -> SalvageReport:
-    """Write every complete record of ``path`` to a valid MCAP ``out``; report what was lost."""
-    out = Path(out) if out is not None else recovered_path(path)
-    if Path(out).resolve() == Path(path).resolve():
-        raise ValueError("recover: OUT must differ from FILE")
+    """Write every intact record of ``path`` to a valid MCAP ``out``; report what was lost.
+
+    The output is written to a temporary file beside ``out`` and renamed into place when
+    done: a failed recover leaves nothing behind (and an older ``out`` as it was). ``out``
+    that is ``path`` itself (also through a hard or symbolic link) is refused (ValueError);
+    an existing ``out`` without ``overwrite`` raises FileExistsError.
+    """
+    src = Path(path)
+    out = Path(out) if out is not None else recovered_path(src)
+    if out.resolve() == src.resolve() or (out.exists() and os.path.samefile(out, src)):
+        raise ValueError(f"recover: OUT {out} is the same file as FILE {src}")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"recover: {out} exists")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    tmp = Path(tmp_name)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+        with os.fdopen(fd, "wb") as f:
+            report = _write_recovered(src, f)
+            f.flush()
+            os.fsync(f.fileno())
+        if overwrite:
+            os.replace(tmp, out)
+        else:
+            os.link(tmp, out)  # never replaces a file that appeared meanwhile
+            tmp.unlink()
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return report
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_recovered(path: Path, f) -> SalvageReport:
     report = SalvageReport(str(path))
-    mode = "wb" if overwrite else "xb"
-    with open(out, mode) as f:
-        writer: Writer | None = None
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        pending_schemas: dict[int, Schema] = {}
-        for rec in salvage(path, report):
-            if isinstance(rec, Header):
-                writer = Writer(f, compression=CompressionType.ZSTD)
-                writer.start(profile=rec.profile, library=rec.library)
-                continue
-            if writer is None:  # a header is always first; be tolerant anyway
-                writer = Writer(f, compression=CompressionType.ZSTD)
-                writer.start()
-            if isinstance(rec, Schema):
-                if rec.id not in schema_ids:
-                    pending_schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                if rec.id in channel_ids:
-                    continue
-                sid = 0
-                if rec.schema_id:
-                    if rec.schema_id not in schema_ids and rec.schema_id in pending_schemas:
-                        s = pending_schemas[rec.schema_id]
-                        schema_ids[s.id] = writer.register_schema(s.name, s.encoding, s.data)
-                    sid = schema_ids.get(rec.schema_id, 0)
-                channel_ids[rec.id] = writer.register_channel(
-                    rec.topic, rec.message_encoding, sid, dict(rec.metadata)
-                )
-            elif isinstance(rec, Message):
-                cid = channel_ids.get(rec.channel_id)
-                if cid is None:
-                    continue
-                writer.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
-            elif isinstance(rec, Metadata):
-                writer.add_metadata(rec.name, dict(rec.metadata))
-            elif isinstance(rec, Attachment):
-                writer.add_attachment(
-                    rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
-                )
-        if writer is None:
-            writer = Writer(f)
+    writer: Writer | None = None
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    pending_schemas: dict[int, Schema] = {}
+    for rec in salvage(path, report):
+        if isinstance(rec, Header):
+            writer = Writer(f, compression=CompressionType.ZSTD)
+            writer.start(profile=rec.profile, library=rec.library)
+            continue
+        if writer is None:  # a header is always first; be tolerant anyway
+            writer = Writer(f, compression=CompressionType.ZSTD)
             writer.start()
-        writer.add_metadata(
-            "hil.recovered",
-            {
-                "source": str(path),
-                "source_complete": json.dumps(report.complete),
-                "lost_bytes": str(report.lost_bytes),
-                "messages": json.dumps(report.messages),
-                "chunks_ok": str(report.chunks_ok),
-                "chunks_bad": str(report.chunks_bad),
-            },
-        )
-        writer.finish()
+        if isinstance(rec, Schema):
+            if rec.id not in schema_ids:
+                pending_schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            if rec.id in channel_ids:
+                continue
+            sid = 0
+            if rec.schema_id:
+                if rec.schema_id not in schema_ids and rec.schema_id in pending_schemas:
+                    s = pending_schemas[rec.schema_id]
+                    schema_ids[s.id] = writer.register_schema(s.name, s.encoding, s.data)
+                sid = schema_ids.get(rec.schema_id, 0)
+            channel_ids[rec.id] = writer.register_channel(
+                rec.topic, rec.message_encoding, sid, dict(rec.metadata)
+            )
+        elif isinstance(rec, Message):
+            cid = channel_ids.get(rec.channel_id)
+            if cid is None:
+                continue
+            writer.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+        elif isinstance(rec, Metadata):
+            writer.add_metadata(rec.name, dict(rec.metadata))
+        elif isinstance(rec, Attachment):
+            writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+    if writer is None:
+        writer = Writer(f)
+        writer.start()
+    writer.add_metadata(
+        "hil.recovered",
+        {
+            "source": str(path),
+            "source_complete": json.dumps(report.complete),
+            "lost_bytes": str(report.lost_bytes),
+            "messages": json.dumps(report.messages),
+            "chunks_ok": str(report.chunks_ok),
+            "chunks_bad": str(report.chunks_bad),
+            "messages_lost": json.dumps(report.messages_lost),
+            "bad_records": str(report.bad_records),
+            "skipped_bytes": str(report.skipped_bytes),
+        },
+    )
+    writer.finish()
     return report
 
 
@@ -299,22 +503,12 @@ class LogReader:
         self.report: SalvageReport | None = None
 
     def _records(self, with_messages: bool = True) -> Iterator[object]:
-        """Schema/Channel/Message/Metadata records, from the library or from salvage."""
-        if self.complete:
-            with open(self.path, "rb") as f:
-                reader = make_reader(f)
-                summary = reader.get_summary()
-                if summary is not None:
-                    yield from summary.schemas.values()
-                    yield from summary.channels.values()
-                yield from reader.iter_metadata()
-                if not with_messages:
-                    return
-                for _schema, _channel, message in reader.iter_messages(log_time_order=False):
-                    yield message
-            return
-        self.report = SalvageReport(str(self.path))
-        yield from salvage(self.path, self.report)
+        """Schema/Channel/Message/Metadata records through :func:`salvage` (a finished file
+        through its chunk index; a bad chunk is skipped and reported in ``self.report``)."""
+        report = SalvageReport(str(self.path))
+        if with_messages:
+            self.report = report
+        yield from salvage(self.path, report, with_messages=with_messages)
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[LoggedMessage]:
         """Messages (of ``topics``, default all) in the order they were written."""
