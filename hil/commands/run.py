@@ -31,8 +31,9 @@ mlockall, timer slack, GIL switch interval) is applied where allowed; what fails
 deadlines; a rig silent for timing.lockstep_abort_s of wall time is a FAULT).
 The bus comes from the config's bus section, overridden by -i/-c/-b, with python-can's config
 file and CAN_* environment filling in the rest.
-Exit status: 0 when the run ends (or SIGINT/SIGTERM stops it), 1 on a FAULT, a lost bus or an
-error, 2 for a bad config, a plan above bus.max_bus_load or a bus that cannot be opened."""
+Exit status: 0 when the run ends (or SIGINT/SIGTERM stops it) with its log complete, 1 on a
+FAULT, a lost bus, an error or an incomplete log, 2 for a bad config, a plan above
+bus.max_bus_load or a bus that cannot be opened."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -26,8 +26,8 @@ control fields (seq, counts, speeds, setpoints, commands, flags, plant state) bi
 Logs /hil/cycle, /can/rx, /can/tx, /hil/config, /hil/events, /hil/stats and /plant/state
 to one MCAP under logging.dir (log times are simulated time). Prints step metrics per
 setpoint step, the saturation share, misses and the real-time factor.
-Exit status: 0 when the run ends (or SIGINT/SIGTERM stops it), 1 on a FAULT or error,
-2 for a bad config."""
+Exit status: 0 when the run ends (or SIGINT/SIGTERM stops it) with its log complete, 1 on a
+FAULT, an error or an incomplete log (the writer died, the disk filled), 2 for a bad config."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
