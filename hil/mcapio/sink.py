@@ -165,6 +165,7 @@ class ProcessSink(Sink):
         self._result: SinkResult | None = None
         self._closing = False
         self._gone = False  # the writer ended before close() (seen by the watcher)
+        self._gone_lock = threading.Lock()
         self._gone_drops = 0  # the ring's drop count when it did
         capacity = max(MIN_RING_BYTES, cfg.queue_size * RING_BYTES_PER_RECORD)
         ring_fd = create_memfd(capacity)
@@ -220,11 +221,12 @@ class ProcessSink(Sink):
 
     def _writer_gone(self) -> None:
         """The watcher saw the writer end: refuse (and count) every later put."""
-        if self._closing or self._gone:
-            return
-        self._gone_drops = self._ring._dropped
-        self._ring.refuse()
-        self._gone = True
+        with self._gone_lock:  # the watcher thread and writer_alive() may both see it
+            if self._closing or self._gone:
+                return
+            self._gone_drops = self._ring._dropped
+            self._ring.refuse()
+            self._gone = True
         log.error("MCAP writer process %d ended before the run did: records are dropped", self.pid)
 
     @property
@@ -277,7 +279,12 @@ class ProcessSink(Sink):
         return 0 if self._closed else self._ring.depth()
 
     def writer_alive(self) -> bool:
-        return self._result is None and not self._gone and self._proc.poll() is None
+        if self._result is not None or self._gone:
+            return False
+        if self._proc.poll() is None:
+            return True
+        self._writer_gone()  # seen here before the watcher: refuse from now on, as it would
+        return False
 
     def close(self, timeout_s: float = WRITER_CLOSE_TIMEOUT_S) -> SinkResult:
         if self._result is not None:
