@@ -1,4 +1,5 @@
-"""Tests for mutants of hil/control/design.py that tests/test_control_*.py let survive.
+"""Tests for mutants of hil/control/ (design, approx, fractional, fopi, Controller.step) that
+tests/test_control_*.py let survive.
 
 Found by `make mutation` (docs/testing.md). Expected values are closed forms (the module doc's
 formulas, alpha_min = 1 - (2/pi) atan(w T), a loop L = w0/(j w) e^(-j w T) whose crossover is
@@ -351,3 +352,57 @@ def test_compare_realisations_rows_recomputed_here() -> None:
     assert len(compare_realisations(a, T, memory=L)) == 8  # order 2 by default: names above
     with pytest.raises(ValueError, match=r"band must end below the Nyquist frequency pi/T = 3142"):
         compare_realisations(a, T, band=(0.3, math.pi / T), memory=L)
+
+
+# ---- hil/control/base.py: Controller.step's rate limit, saturation direction, bad input ----
+
+
+def test_rate_limit_both_ways_and_saturation_flags() -> None:
+    from hil.control.base import Controller
+    from hil.control.integer import make_pi
+    from hil.control.limits import Limits
+
+    T, rate = 1e-3, 100.0  # 0.1 per step
+    c = Controller(make_pi(10.0, 0.0, T), Limits(5.0, -5.0, rate_per_s=rate), T)
+    want = 0.0
+    for r in [1.0] * 30 + [-1.0] * 80:  # u_unlimited = 10 r: clamped to +-5, then rate-limited
+        out = c.step(r, 0.0)
+        want = max(min(10.0 * r, 5.0), -5.0)
+        assert out.saturated is True and out.fault is False
+    # up 30 x 0.1 = 3.0, then down 80 x 0.1 from 3.0 to -5.0 (reached after 80 steps)
+    assert math.isclose(c.command, 3.0 - 80 * 0.1, abs_tol=1e-9) and want == -5.0
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_drive_saturation_freezes_the_integral_in_the_commands_direction(sign) -> None:
+    from hil.control.base import Controller
+    from hil.control.integer import make_pi
+    from hil.control.limits import Limits
+
+    T, ki = 1e-3, 100.0
+    c = Controller(make_pi(0.0, ki, T), Limits(10.0, -10.0, anti_windup="conditional"), T)
+    c.step(sign, 0.0)  # the command is now sign x T ki: positive or negative
+    i0 = c.law.integral
+    assert math.isclose(i0, sign * T * ki)
+    out = c.step(sign, 0.0, drive_saturated=True)  # pulls further the same way: frozen
+    assert c.law.integral == i0 and out.saturated is True
+    c.step(-sign, 0.0, drive_saturated=True)  # pulls back out of the limit: moves
+    assert math.isclose(c.law.integral, 0.0, abs_tol=1e-15)
+    c.reset()  # command 0: no direction, so the drive's bit freezes nothing
+    out = c.step(sign, 0.0, drive_saturated=True)
+    assert math.isclose(c.law.integral, sign * T * ki) and out.saturated is True
+
+
+def test_either_input_not_finite_holds_the_command() -> None:
+    from hil.control.base import Controller
+    from hil.control.integer import make_pi
+    from hil.control.limits import Limits
+
+    T = 1e-3
+    c = Controller(make_pi(0.5, 20.0, T), Limits.symmetric(10.0), T)
+    u = c.step(1.0, 0.0).u
+    for r, y in ((math.nan, 0.0), (1.0, math.inf), (math.nan, math.nan)):
+        out = c.step(r, y)
+        assert out.fault is True and out.u == u
+    out = c.step(1.0, 0.0)
+    assert out.fault is False and out.u != u
