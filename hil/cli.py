@@ -22,7 +22,7 @@ from hil.schema import ConfigError
 SUBCOMMANDS: dict[str, str] = {
     "run": "run the control daemon against a rig on a CAN bus (rig PC / vcan)",
     "emulate": "play the rig on a CAN bus (plant emulator process)",
-    "sim": "daemon loop and emulator in one process on python-can's virtual bus (lockstep)",
+    "sim": "daemon loop and emulator in one process, lockstep, on an in-process CAN channel",
     "replay": "re-run a recorded MCAP experiment offline, or put its frames back on a bus",
     "report": "plots and step metrics from an MCAP log",
     "design": "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14)",

@@ -17,10 +17,11 @@ from hil.commands.common import (
 )
 from hil.config import DEFAULT_CONFIG, load_config
 
-HELP = "daemon loop and emulator in one process on python-can's virtual bus (lockstep)"
+HELP = "daemon loop and emulator in one process, lockstep, on an in-process CAN channel"
 DESCRIPTION = """\
 Run CONFIG's experiment with the daemon's control loop and the plant emulator in one
-process on python-can's `virtual` interface, in lockstep: the plant advances T per SYNC and
+process, on an in-process CAN channel (two python-can buses back to back: every frame is
+encoded bytes), in lockstep: the plant advances T per SYNC and
 the loop runs as fast as the code does. Deterministic: two runs of one config give equal
 control fields (seq, counts, speeds, setpoints, commands, flags, plant state) bit for bit.
 Logs /hil/cycle, /can/rx, /can/tx, /hil/config, /hil/events, /hil/stats and /plant/state
