@@ -262,7 +262,7 @@ def test_cycle_time_filters_and_ready_messages() -> None:
     }
     msg = p.message("ENCODER", values)
     assert msg.timestamp == 0.0
-    assert msg.arbitration_id == p.ids["ENCODER"] and not msg.is_extended_id
+    assert msg.arbitration_id == p.ids["ENCODER"] and msg.is_extended_id is False
     assert msg.dlc == 8 and bytes(msg.data) == db.get_message_by_name("ENCODER").encode(values)
     assert p.message("ENCODER", values, timestamp=2.5).timestamp == 2.5
 
@@ -315,6 +315,8 @@ def test_every_drop_is_counted_once_per_frame() -> None:
         "unexpected_seq": 2,
     }
     assert dec.malformed_total == 14
+    raw = FrameDecoder(p, RIG_RX).decode(sync)[1]["seq"]
+    assert type(raw) is int  # unscaled raw values stay integers
 
 
 def test_daemon_side_accepts_every_value_of_a_full_value_table() -> None:
