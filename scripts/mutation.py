@@ -41,6 +41,7 @@ class Group:
     sources: tuple[str, ...]  # mutated files (globs relative to the root)
     tests: tuple[str, ...]  # test files (globs relative to the root)
     deselect: tuple[str, ...] = ()  # test ids left out of the mutation run (docs/testing.md)
+    sample: int = 1  # run every sample-th mutant (sorted by name) only (docs/testing.md)
 
 
 # Each module against its own tests (and the tests/test_mutants_*.py added for its survivors).
@@ -71,6 +72,9 @@ GROUPS = (
         "plant",
         ("plant_emulator/models.py", "plant_emulator/integrate.py"),
         ("tests/test_plant_*.py", "tests/test_mutants_plant*.py"),
+        # 1840 mutants whose survivors each run ~6 s of plant tests: about 45 min in all
+        # here, so a fixed sample of every 6th mutant (by name) is run
+        sample=6,
     ),
 )
 
@@ -201,7 +205,7 @@ def _module_of(mutant: str) -> str:
 
 
 def run_group(
-    group: Group, scratch: Path, outdir: Path, resume: bool = False
+    group: Group, scratch: Path, outdir: Path, resume: bool = False, unchecked: bool = False
 ) -> tuple[list[dict], list[tuple]]:
     work = scratch / group.name
     tests = _expand(group.tests)
@@ -218,12 +222,28 @@ def run_group(
         (work / "setup.cfg").write_text(cfg)
     log_path = outdir / f"{group.name}.log"
     t0 = time.monotonic()
-    with open(log_path, "w") as log:
-        res = _mutmut(work, "run", "--max-children", "1", log=log)
+    names: list[str] = []
+    rerun: list[str] = []
+    if resume and unchecked and (work / "mutants").is_dir():
+        # an interrupted run: only the mutants it left unchecked
+        rerun = [m for m, st in _statuses(work).items() if st == "not checked"]
+        if group.sample > 1:
+            rerun = [m for m in rerun if m in set(sorted(_statuses(work))[:: group.sample])]
+        rerun = rerun or ["no.such.mutant"]
+    elif group.sample > 1:
+        # generate the mutants (and the stats) without running any, then run every n-th
+        with open(log_path, "w") as log:
+            _mutmut(work, "run", "--max-children", "1", "no.such.mutant", log=log)
+        names = sorted(_statuses(work))[:: group.sample]
+    with open(log_path, "a") as log:
+        res = _mutmut(work, "run", "--max-children", "1", *(rerun or names), log=log)
     seconds = time.monotonic() - t0
     if res.returncode != 0:
         print(f"[{group.name}] mutmut run exited {res.returncode}; see {log_path}", file=sys.stderr)
     statuses = _statuses(work)
+    if group.sample > 1:
+        keep = set(sorted(statuses)[:: group.sample])
+        statuses = {m: st for m, st in statuses.items() if m in keep}
     by_module: dict[str, Counter] = {}
     survivors = []
     for mutant, status in sorted(statuses.items()):
@@ -307,6 +327,11 @@ def main(argv: list[str] | None = None) -> int:
         help="reuse a group's scratch copy (same test file list) with its "
         "tests/test_mutants_*.py taken anew: mutmut re-runs only the mutants they can change",
     )
+    p.add_argument(
+        "--unchecked",
+        action="store_true",
+        help="with --resume: run only the mutants an interrupted run left unchecked",
+    )
     a = p.parse_args(argv)
     if a.list:
         for g in GROUPS:
@@ -323,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     for g in chosen:
         t0 = time.monotonic()
-        rows, survivors = run_group(g, scratch, a.out, a.resume)
+        rows, survivors = run_group(g, scratch, a.out, a.resume, a.unchecked)
         (a.out / f"{g.name}.json").write_text(
             json.dumps(
                 {
