@@ -25,7 +25,6 @@ import can
 from drivers.bus import RigBus
 from drivers.inprocess import in_process_pair
 from drivers.protocol import DAEMON_RX, Protocol
-from hil.daemon.busload import checked_bus_load
 from hil.daemon.cycle import CommandMode
 from hil.daemon.loop import ControlLoop
 from hil.daemon.result import LoopResult
@@ -149,7 +148,6 @@ def run_sim(
         true_speed.append(rec.get("motor_speed_rad_s", float("nan")))
         sink.put_wait(PLANT_STATE, rec, round(rec["plant_time_s"] * 1e9), 1.0)
 
-    checked_bus_load(cfg, proto)  # before the rig exists
     rig = InProcessRig(
         cfg, clock, settings=settings, on_state=on_state, tamper=tamper, seed=seed, protocol=proto
     )

@@ -47,6 +47,11 @@ from hil.mcapio.topics import CAN_RX, CAN_TX, CYCLE, EVENTS, STATS
 RigProfile = Callable[..., RigLink]
 
 
+def _no_wait() -> float:
+    """The read timeout when the rig's answers are already queued (``hil sim``)."""
+    return 0.0
+
+
 class _Abort(Exception):
     """Lockstep wall-clock abort: the rig did not answer at all."""
 
@@ -96,6 +101,7 @@ class ControlLoop:
         self.jitter = JitterStats()
         self._stats_every = max(1, round(1.0 / cfg.timing.period_s))
         self._heartbeat_ns = round(self.rig.heartbeat_period_s * 1e9)
+        self._encoder_timeout_ns = round(cfg.timing.encoder_timeout_s * 1e9)
         self._next_hb_ns = 0
         self._last_n: int | None = None  # the last cycle begun on the rig
         self._last_cmd: tuple[int, CommandMode] | None = None  # (n, mode) last sent
@@ -289,11 +295,11 @@ class ControlLoop:
     def _timeout_left(self, sent_ns: int) -> Callable[[], float]:
         """How long a read may still wait: 0 (answers queued), wall clock, or the deadline."""
         if self.synchronous:
-            return lambda: 0.0
+            return _no_wait
         if self.lockstep:
             until = time.monotonic() + self.cfg.timing.lockstep_abort_s
             return lambda: max(0.0, until - time.monotonic())
-        until = (sent_ns + round(self.cfg.timing.encoder_timeout_s * 1e9)) * 1e-9
+        until = (sent_ns + self._encoder_timeout_ns) * 1e-9
         now_ns = self.clock.now_ns
         return lambda: max(0.0, until - now_ns() * 1e-9)
 
