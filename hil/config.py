@@ -395,8 +395,55 @@ class LimitsConfig:
         metadata={"doc": "max command change per second; null = none", "gt": 0, "le": 1e9},
     )
     anti_windup: AntiWindupConfig = field(default_factory=AntiWindupConfig)
+    speed_max_rad_s: float | None = field(
+        default=None,
+        metadata={
+            "doc": "the largest |setpoint| accepted (config steps, `hil ctl setpoint`/`profile`); null = no limit",
+            "unit": "rad/s",
+            "gt": 0,
+            "le": MAX_SPEED_RAD_S,
+        },
+    )
+    speed_trip_rad_s: float | None = field(
+        default=None,
+        metadata={
+            "doc": "FAULT when |measured speed| exceeds this; null = off",
+            "unit": "rad/s",
+            "gt": 0,
+            "le": MAX_SPEED_RAD_S,
+        },
+    )
+    following_error_rad_s: float | None = field(
+        default=None,
+        metadata={
+            "doc": "FAULT when |setpoint - speed| exceeds this for following_error_s; null = off",
+            "unit": "rad/s",
+            "gt": 0,
+            "le": MAX_SPEED_RAD_S,
+        },
+    )
+    following_error_s: float = field(
+        default=0.5,
+        metadata={"doc": "how long the following error may last", "unit": "s", "gt": 0, "le": 3600},
+    )
+    stall_s: float | None = field(
+        default=None,
+        metadata={
+            "doc": "FAULT when the command stays limited (saturated) longer than this: a stall; null = off",
+            "unit": "s",
+            "gt": 0,
+            "le": 3600,
+        },
+    )
 
     def __post_init__(self) -> None:
+        vmax, trip = self.speed_max_rad_s, self.speed_trip_rad_s
+        if vmax is not None and trip is not None and trip < vmax:
+            raise ConfigError(
+                "speed_trip_rad_s",
+                trip,
+                f"must be >= speed_max_rad_s ({vmax:g}): a setpoint allowed would trip",
+            )
         if self.output_min is not None and self.output_min >= self.output_max:
             raise ConfigError(
                 "output_min", self.output_min, f"must be < output_max ({self.output_max})"
@@ -489,6 +536,53 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class OperationConfig:
+    """How the daemon is operated: the stop ramp, the rig's liveness, the control socket."""
+
+    stop_ramp_rad_s2: float = field(
+        default=500.0,
+        metadata={
+            "doc": "stopping: the speed setpoint ramps to zero at this rate under closed-loop control",
+            "unit": "rad/s^2",
+            "gt": 0,
+            "le": 1e7,
+        },
+    )
+    stop_hold_s: float = field(
+        default=0.05,
+        metadata={
+            "doc": "stopping: the zero setpoint is held this long before mode 0",
+            "unit": "s",
+            "ge": 0,
+            "le": 60,
+        },
+    )
+    rig_heartbeat_timeout_s: float | None = field(
+        default=0.5,
+        metadata={
+            "doc": "FAULT when armed or running and no rig HEARTBEAT came for this long; ready needs one; null = not checked",
+            "unit": "s",
+            "gt": 0,
+            "le": 60,
+        },
+    )
+    ctl_socket: str | None = field(
+        default=None,
+        metadata={
+            "doc": "control socket path for `hil ctl` (--ctl-socket overrides); null = none unless asked",
+            "max_length": 107,
+        },
+    )
+    ctl_group: str | None = field(
+        default=None,
+        metadata={
+            "doc": "group allowed on the control socket (mode 0660); null = the owner only (0600)",
+            "max_length": 64,
+        },
+    )
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """One experiment, fully resolved."""
 
@@ -529,8 +623,16 @@ class ExperimentConfig:
     encoder: EncoderParams = field(default_factory=EncoderParams)
     setpoint: SetpointConfig = field(default_factory=SetpointConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    operation: OperationConfig = field(default_factory=OperationConfig)
 
     def __post_init__(self) -> None:
+        vmax = self.limits.speed_max_rad_s
+        if vmax is not None:
+            for i, (_, v) in enumerate(self.setpoint.steps):
+                if abs(v) > vmax:
+                    raise ConfigError(
+                        f"setpoint.steps[{i}]", v, f"is beyond limits.speed_max_rad_s = {vmax:g}"
+                    )
         t = self.timing
         check_command_delay(t.cycle_mode, t.plant_clock, t.computation_delay_s)  # the rig's rule
         check_cycles(self.duration_s, t.period_s, "duration_s")

@@ -61,7 +61,14 @@ def test_hil_sim_with_three_foreign_frames_before_every_encoder_misses_nothing()
     holder["rig"] = rig
     try:
         loop = ControlLoop(
-            cfg, rig, clock, duration_s=0.3, protocol=proto, answers_synchronously=True
+            cfg,
+            rig,
+            clock,
+            duration_s=0.3,
+            protocol=proto,
+            answers_synchronously=True,
+            armed=True,
+            ramp_at_end=False,
         )
         res = loop.run()
     finally:

@@ -150,7 +150,9 @@ def _run_realtime(cfg, should_stop=None):
             can.Bus(interface="virtual", channel=channel), can_filters=Protocol().filters(DAEMON_RX)
         )
         try:
-            loop = ControlLoop(cfg, daemon, MonotonicClock(), sink=sink, should_stop=should_stop)
+            loop = ControlLoop(
+                cfg, daemon, MonotonicClock(), sink=sink, should_stop=should_stop, armed=True
+            )
             res = loop.run()
             sent = daemon.stats["tx"]
             # the emulator thread has handled every frame the loop sent (the stop COMMAND too)
@@ -225,7 +227,7 @@ def test_lockstep_without_an_answer_faults_after_the_wall_clock_abort():
     listener = can.Bus(interface="virtual", channel=channel)
     bus = RigBus(can.Bus(interface="virtual", channel=channel))
     t0 = time.monotonic()
-    res = ControlLoop(cfg, bus, SimulatedClock()).run()
+    res = ControlLoop(cfg, bus, SimulatedClock(), armed=True).run()
     waited = time.monotonic() - t0
     frames = []
     while (m := listener.recv(0)) is not None:

@@ -39,8 +39,8 @@ def _at(cfg, n: int, d: int = 0, status: int = OK) -> Measurement:
 
 def test_cycles_before_any_measurement_report_zeros_and_warn_once():
     cfg = _cfg()
-    sup = Supervisor.from_config(cfg)
-    assert sup.fault_reason == "" and sup.state is State.STARTING
+    sup = Supervisor.from_config(cfg, armed=True)
+    assert sup.fault_reason == "" and sup.state is State.INIT
     step = sup.step(0, None, skipped=0, setpoint=50.0)
     assert (step.count, step.count_unwrapped, step.rig_time_us, step.status) == (0, 0, 0, 0)
     assert step.speed_rad_s == 0.0 and step.drive_saturated is False
@@ -51,7 +51,11 @@ def test_cycles_before_any_measurement_report_zeros_and_warn_once():
     step = sup.step(1, None, skipped=0, setpoint=50.0)
     assert step.events == [] and step.missed_in_a_row == 2  # one warning per run of missing
     step = sup.step(2, _at(cfg, 2), skipped=0, setpoint=50.0)
-    assert step.events == [("info", "state starting -> running: rig ready")]
+    assert step.events == [
+        ("info", "state init -> ready: rig answers"),
+        ("info", "state ready -> armed: armed by start"),
+        ("info", "state armed -> running: rig enabled"),
+    ]
     step = sup.step(3, None, skipped=0, setpoint=50.0)
     assert step.events == [("warning", "measurement of cycle 3 missing: last one repeated")]
     assert sup.fault_reason == "" and sup.counters.encoder_missing == 3
@@ -60,18 +64,18 @@ def test_cycles_before_any_measurement_report_zeros_and_warn_once():
 def test_starting_counts_missing_measurements_up_to_the_limit_not_beyond():
     limit = 4
     cfg = _cfg(max_missed=limit)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     for n in range(limit):
-        assert sup.step(n, None, skipped=0, setpoint=50.0).state is State.STARTING
+        assert sup.step(n, None, skipped=0, setpoint=50.0).state is State.INIT
     assert sup.step(limit, _at(cfg, limit), skipped=0, setpoint=50.0).state is State.RUNNING
-    late = Supervisor.from_config(cfg)
+    late = Supervisor.from_config(cfg, armed=True)
     for n in range(limit + 1):
         step = late.step(n, None, skipped=0, setpoint=50.0)
     assert step.state is State.FAULT
     assert step.events == [
         (
             "error",
-            f"state starting -> fault: {limit + 1} cycles in a row without ENCODER "
+            f"state init -> fault: {limit + 1} cycles in a row without ENCODER "
             f"(timing.max_missed_cycles = {limit})",
         )
     ]
@@ -79,15 +83,18 @@ def test_starting_counts_missing_measurements_up_to_the_limit_not_beyond():
 
 def test_each_transition_has_its_event_text_and_level():
     cfg = _cfg()
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     step = sup.step(0, _at(cfg, 0, status=FAULTED), skipped=0, setpoint=50.0)
-    assert step.events == [("info", "state starting -> resetting: rig reports a latched fault")]
+    assert step.events == [
+        ("info", "state init -> ready: rig answers"),
+        ("info", "state ready -> armed: armed by start; rig fault latched: fault-reset edges"),
+    ]
     step = sup.step(1, _at(cfg, 1), skipped=0, setpoint=50.0)
-    assert step.events == [("info", "state resetting -> running: rig fault cleared")]
+    assert step.events == [("info", "state armed -> running: rig fault cleared")]
     step = sup.step(2, _at(cfg, 2, status=FAULTED), skipped=0, setpoint=50.0)
     assert step.events == [("error", "state running -> fault: rig fault while running (fault bit)")]
     both = FAULTED | int(RigStatus.WATCHDOG_TRIPPED | RigStatus.SYNC_LOST)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     sup.step(0, _at(cfg, 0), skipped=0, setpoint=50.0)
     step = sup.step(1, _at(cfg, 1, status=both), skipped=0, setpoint=50.0)
     assert step.events == [
@@ -97,7 +104,7 @@ def test_each_transition_has_its_event_text_and_level():
 
 def test_fault_from_outside_is_final_and_said_once():
     cfg = _cfg()
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     for n in range(5):
         step = sup.step(n, _at(cfg, n), skipped=0, setpoint=50.0)
     assert step.state is State.RUNNING and step.integrator_state != 0.0
@@ -109,21 +116,21 @@ def test_fault_from_outside_is_final_and_said_once():
     assert step.command.mode == CommandMode.OFF and step.command.value == 0.0
     assert step.command_raw == 0.0 and step.integrator_state == 0.0
     assert step.rate_limited is False
-    quiet = Supervisor.from_config(cfg)
-    assert quiet.fault("") == [("error", "state starting -> fault")]  # no reason: no colon
+    quiet = Supervisor.from_config(cfg, armed=True)
+    assert quiet.fault("") == [("error", "state init -> fault")]  # no reason: no colon
 
 
 def test_counters_count_running_and_saturated_cycles():
     cfg = _cfg()
     hi = cfg.limits.output_max
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     # a standing rig at setpoint 0: no error, never saturated
     for n in range(20):
         step = sup.step(n, _at(cfg, n), skipped=0, setpoint=0.0)
         assert step.command.value == 0.0 and not step.command.saturated
     assert sup.counters.running_cycles == 20 and sup.counters.saturated_cycles == 0
     # a setpoint far out of reach: the first step's proportional part alone is kp x 1e6 >> hi
-    big = Supervisor.from_config(cfg)
+    big = Supervisor.from_config(cfg, armed=True)
     for n in range(15):
         step = big.step(n, _at(cfg, n), skipped=2 if n == 7 else 0, setpoint=1e6)
         assert step.command.value == hi and step.command.saturated

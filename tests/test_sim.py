@@ -260,7 +260,16 @@ def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
     while rig.recv(0) is not None:
         pass
     clock2_start = clock.now_ns()
-    loop = ControlLoop(cfg, rig, clock, duration_s=0.2, protocol=proto, answers_synchronously=True)
+    loop = ControlLoop(
+        cfg,
+        rig,
+        clock,
+        duration_s=0.2,
+        protocol=proto,
+        answers_synchronously=True,
+        armed=True,
+        ramp_at_end=False,
+    )
     res = loop.run()
     rig.shutdown()
     assert clock.now_ns() > clock2_start
@@ -268,11 +277,45 @@ def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
     assert rig.emulator.stats["fault_resets"] == 1
     assert not rig.emulator.fault
     states = [m for _, m in res.events if m.startswith("state")]
-    assert states[:2] == [
-        "state starting -> resetting: rig reports a latched fault",
-        "state resetting -> running: rig fault cleared",
+    assert states[:3] == [
+        "state init -> ready: rig answers and its HEARTBEAT is heard",
+        "state ready -> armed: armed by start; rig fault latched: fault-reset edges",
+        "state armed -> running: rig fault cleared",
     ]
-    assert res.running_cycles >= res.cycles - 3
+    # ready waits for the rig's next HEARTBEAT (0.1 s), then one reset edge: 2 cycles
+    since = loop.supervisor.running_since
+    assert since is not None and since <= round(cfg.rig.heartbeat_period_s / 1e-3) + 3
+    assert res.running_cycles == res.cycles - since
+
+
+def test_a_latched_rig_fault_is_not_reset_without_arming():
+    """Starting is not arming: the latched fault stays, the drive stays off, state ready."""
+    from drivers.protocol import Protocol
+    from hil.daemon.cycle import State
+    from hil.daemon.inprocess_rig import InProcessRig
+    from hil.daemon.loop import ControlLoop
+    from hil.daemon.timing import SimulatedClock
+
+    cfg = load_config(STABLE)
+    clock = SimulatedClock()
+    proto = Protocol()
+    rig = InProcessRig(cfg, clock, protocol=proto)
+    rig.send(proto.message("SYNC", {"seq": 7}))
+    rig.send(
+        proto.message(
+            "COMMAND",
+            {"value": 0.0, "seq": 7, "mode": 1, "enable": 1, "fault_reset": 0, "saturated": 0},
+        )
+    )
+    clock.sleep_until(round((cfg.rig.watchdog_s + 0.01) * 1e9))
+    rig.send(proto.message("SYNC", {"seq": 8}))
+    assert rig.emulator.fault
+    loop = ControlLoop(cfg, rig, clock, duration_s=0.2, protocol=proto, answers_synchronously=True)
+    res = loop.run()
+    rig.shutdown()
+    assert rig.emulator.stats["fault_resets"] == 0 and rig.emulator.fault
+    assert res.running_cycles == 0
+    assert loop.supervisor.state in (State.READY, State.STOPPED)
 
 
 def _cycles_logged(folder: Path) -> bool:

@@ -255,6 +255,7 @@ def _hil_run(cfg, *, where=None, sink=None, should_stop=None, bus_cls=LosingBus)
                     MonotonicClock(),
                     sink=sink,
                     should_stop=should_stop(stop) if should_stop else stop,
+                    armed=True,
                 )
                 try:
                     loop.run()

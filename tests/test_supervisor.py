@@ -166,7 +166,7 @@ def test_a_runs_measurements_replayed_give_the_same_commands_bit_for_bit(name):
     assert res.state == end, res.reason
     cycles = keep.cycles
     assert len(cycles) == res.cycles > 100
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     missing = 0
     for rec in cycles:
         m = None
@@ -204,22 +204,22 @@ def test_a_runs_measurements_replayed_give_the_same_commands_bit_for_bit(name):
 
 def test_starting_sends_mode_0_until_the_first_measurement_then_runs():
     cfg = _cfg()
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     ref = build_controller(cfg)
     rig = Counts(cfg, d=3)
     for n in range(4):  # no measurement yet (max_missed_cycles = 10: no fault)
         step = sup.step(n, None, skipped=0, setpoint=50.0)
-        assert step.state is State.STARTING
+        assert step.state is State.INIT
         assert step.command.mode == CommandMode.OFF and not step.command.enable
         assert step.command.value == 0.0 and not step.command.fault_reset
     step = sup.step(4, rig.at(4), skipped=0, setpoint=50.0)
     assert step.state is State.RUNNING
-    assert any("rig ready" in m for _, m in step.events)
+    assert any("-> running: rig enabled" in m for _, m in step.events)
     assert step.command.mode == CommandMode.TORQUE and step.command.enable
     assert close(step.command.value, ref.step(50.0, 0.0).u)  # the controller's first step
     step = sup.step(5, rig.at(5), skipped=0, setpoint=50.0)
     assert close(step.command.value, ref.step(50.0, rig.speed(cfg)).u)
-    dulf = Supervisor.from_config(_cfg(DULF))  # limits.command_mode: voltage
+    dulf = Supervisor.from_config(_cfg(DULF), armed=True)  # limits.command_mode: voltage
     assert dulf.step(0, Measurement(0, 0, OK), skipped=0, setpoint=1.0).command.mode == 2
 
 
@@ -228,7 +228,7 @@ def test_starting_sends_mode_0_until_the_first_measurement_then_runs():
 
 def _reset_until_fault(cfg, limit: int = 50):
     """A rig whose fault never clears: each cycle's (state, fault_reset, mode) until FAULT."""
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     rig = Counts(cfg)
     out = []
     for n in range(limit):
@@ -247,9 +247,9 @@ def test_a_latched_fault_at_start_is_reset_by_edges_then_faults():
     cfg = _cfg()
     sup, out = _reset_until_fault(cfg)
     states = [s for s, _ in out]
-    levels = [lv for s, lv in out if s is State.RESETTING]
+    levels = [lv for s, lv in out if s is State.ARMED]
     assert states[-1] is State.FAULT and out[-1][1] == 0
-    assert states[:-1] == [State.RESETTING] * (len(out) - 1)
+    assert states[:-1] == [State.ARMED] * (len(out) - 1)
     assert levels == [n % 2 for n in range(len(levels))]  # 0 first: a rising edge each 1
     assert sum(levels) >= RESET_ATTEMPTS  # it tried (the exact count: the next test)
     assert f"after {RESET_ATTEMPTS} reset edges" in sup.fault_reason
@@ -263,18 +263,18 @@ def test_a_latched_fault_gets_exactly_reset_attempts_edges_then_the_next_cycle_f
     """RESET_ATTEMPTS edges (0,1 pairs), then the cycle after the last 1 (whose ENCODER shows
     whether it cleared) is FAULT."""
     _, out = _reset_until_fault(_cfg())
-    assert out == [(State.RESETTING, n % 2) for n in range(2 * RESET_ATTEMPTS)] + [(State.FAULT, 0)]
+    assert out == [(State.ARMED, n % 2) for n in range(2 * RESET_ATTEMPTS)] + [(State.FAULT, 0)]
 
 
 @pytest.mark.parametrize("clears_after", range(1, 2 * RESET_ATTEMPTS + 1))
 def test_a_latched_fault_that_clears_runs_and_steps_the_controller_that_cycle(clears_after):
     cfg = _cfg()
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     ref = build_controller(cfg)
     rig = Counts(cfg, d=4)
     for n in range(clears_after):
         step = sup.step(n, rig.at(n, FAULTED), skipped=0, setpoint=50.0)
-        assert step.state is State.RESETTING
+        assert step.state is State.ARMED
         assert step.command.fault_reset == bool(n % 2)
     n = clears_after
     step = sup.step(n, rig.at(n), skipped=0, setpoint=50.0)
@@ -304,7 +304,7 @@ def test_a_latched_fault_that_clears_runs_and_steps_the_controller_that_cycle(cl
 )
 def test_a_rig_fault_while_running_is_fault_with_mode_0_at_that_cycle(bits, named):
     cfg = _cfg()
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     rig = Counts(cfg, d=2)
     for step in _run_to_running(sup, cfg, rig, 10, 50.0):
         assert step.state is State.RUNNING and step.command.mode == CommandMode.TORQUE
@@ -326,7 +326,7 @@ def test_a_rig_fault_while_running_is_fault_with_mode_0_at_that_cycle(bits, name
 
 def test_a_missing_measurement_holds_speed_and_counts_and_still_commands():
     cfg = _cfg()
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     ref = build_controller(cfg)
     rig = Counts(cfg, d=5, c0=1234)
     sp = 20.0
@@ -352,7 +352,7 @@ def test_a_missing_measurement_holds_speed_and_counts_and_still_commands():
 @pytest.mark.parametrize("limit", [1, 3, 10])
 def test_max_missed_cycles_in_a_row_is_fine_one_more_is_fault(limit):
     cfg = _cfg(timing__max_missed_cycles=limit)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     rig = Counts(cfg, d=1)
     _run_to_running(sup, cfg, rig, 3, 10.0)
     n = 3
@@ -379,7 +379,7 @@ def test_skipped_deadlines_count_toward_the_limit(k):
     with limit = k+1 it is fine. A measurement after k skipped: k in a row (fine at k)."""
     for limit, faults in ((k, True), (k + 1, False)):
         cfg = _cfg(timing__max_missed_cycles=limit)
-        sup = Supervisor.from_config(cfg)
+        sup = Supervisor.from_config(cfg, armed=True)
         rig = Counts(cfg, d=1)
         _run_to_running(sup, cfg, rig, 3, 10.0)
         step = sup.step(3 + k, None, skipped=k, setpoint=10.0)
@@ -387,20 +387,20 @@ def test_skipped_deadlines_count_toward_the_limit(k):
         assert (step.state is State.FAULT) == faults, (limit, step.state)
         assert (step.command.mode == CommandMode.OFF) == faults
     cfg = _cfg(timing__max_missed_cycles=k)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     rig = Counts(cfg, d=1)
     _run_to_running(sup, cfg, rig, 3, 10.0)
     assert sup.step(3 + k, rig.at(3 + k), skipped=k, setpoint=10.0).state is State.RUNNING
     # k skipped then one missing then a measurement: k + 1 in a row, the limit was k + 1
     cfg = _cfg(timing__max_missed_cycles=k + 1)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     _run_to_running(sup, cfg, rig, 3, 10.0)
     sup.step(3 + k, None, skipped=k, setpoint=10.0)
     step = sup.step(4 + k, None, skipped=0, setpoint=10.0)
     assert step.state is State.FAULT and step.missed_in_a_row == k + 2
     # skipped=k+1 with a measurement, limit k: k+1 deadlines without one is FAULT
     cfg = _cfg(timing__max_missed_cycles=k)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     _run_to_running(sup, cfg, rig, 3, 10.0)
     assert sup.step(4 + k, rig.at(4 + k), skipped=k + 1, setpoint=10.0).state is State.FAULT
 
@@ -414,7 +414,7 @@ def test_the_controller_is_stepped_once_per_skipped_deadline_plus_once(path, k):
     """skipped=k and the cycle's measurement missing: k+1 controller steps with the held
     speed (an independent controller stepped so gives the same command; k or k+2 do not)."""
     cfg = _cfg(path, timing__max_missed_cycles=50)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     ref = build_controller(cfg)
     rig = Counts(cfg, d=3)
     sp = 5.0
@@ -439,7 +439,7 @@ def test_skipped_deadlines_are_stepped_with_the_held_measurement_before_the_new_
     """docs/daemon.md: after an overrun 'the controller is stepped once per skipped deadline
     with the held measurement', then this cycle's step with this cycle's measurement."""
     cfg = _cfg(timing__max_missed_cycles=50)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     ref = build_controller(cfg)
     slow, fast = Counts(cfg, d=2), Counts(cfg, d=6)
     sp = 5.0
@@ -462,7 +462,7 @@ def test_the_drives_saturation_bit_reaches_the_controller(skipped):
     """With DRIVE_SATURATED set the commands are those of a controller stepped with
     drive_saturated=True, which here differ from the unsaturated ones (the integral holds)."""
     cfg = _cfg(timing__max_missed_cycles=50)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     with_bit, without = build_controller(cfg), build_controller(cfg)
     rig = Counts(cfg, d=0)
     sp = 1.0  # small: the clamp stays out of it, only the drive's bit limits
@@ -509,7 +509,7 @@ def test_speed_from_counts_is_the_closed_form_across_wraps(
     bits, d, c0, t0, count_wraps, time_wraps
 ):
     cfg = _cfg(encoder__counter_bits=bits)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     rig = Counts(cfg, d=d, c0=c0, t0_us=t0)
     want = rig.speed(cfg)
     assert want != 0
@@ -534,7 +534,7 @@ def test_speed_over_a_gap_longer_than_the_rig_clock_counts_its_wraps(k):
     """k deadlines skipped (k ms > 65.536 ms for 70 and 140): the rig time advanced
     (k+1) * 1000 us modulo 2**16; speed = counts moved / ((k+1) T)."""
     cfg = _cfg(timing__max_missed_cycles=200)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     rig = Counts(cfg, d=13, t0_us=500)
     _run_to_running(sup, cfg, rig, 5, 0.0)
     n = 5 + k
@@ -548,7 +548,7 @@ def test_the_speed_filter_converges_to_the_closed_form():
     first-order step response want * (1 - q**j), q = exp(-T/tau), j cycles after the start."""
     tau, d, start = 0.005, 11, 10
     cfg = _cfg(encoder__speed_filter_s=tau)
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     rig = Counts(cfg, d=d)
     want = rig.speed(cfg)
     q = math.exp(-cfg.timing.period_s / tau)
@@ -567,7 +567,7 @@ def test_rate_limited_and_command_raw_follow_the_stated_limits():
     rate = 100.0  # N m/s: 0.1 N m per 1 ms cycle
     cfg = _cfg(limits__rate_limit_per_s=rate)
     lo, hi, du = cfg.limits.lower, cfg.limits.output_max, rate * cfg.timing.period_s
-    sup = Supervisor.from_config(cfg)
+    sup = Supervisor.from_config(cfg, armed=True)
     ref = build_controller(cfg)
     rig = Counts(cfg, d=0)
     u_prev = 0.0

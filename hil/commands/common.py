@@ -6,6 +6,7 @@ Kept light to import (``hil --help`` imports it): heavy modules are imported whe
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
@@ -54,6 +55,7 @@ class Stopper:
     def __init__(self) -> None:
         self.event = threading.Event()
         self.signal: int | None = None
+        self.count = 0  #: signals received: the first stops with the ramp, a second at once
         self._old: dict[int, object] = {}
 
     def __enter__(self) -> Stopper:
@@ -64,14 +66,15 @@ class Stopper:
 
     def _handler(self, signum, _frame) -> None:
         self.signal = signum
+        self.count += 1
         self.event.set()
 
     def __exit__(self, *exc: object) -> None:
         for sig, old in self._old.items():
             signal.signal(sig, old)
 
-    def __call__(self) -> bool:
-        return self.event.is_set()
+    def __call__(self) -> int:
+        return max(self.count, 1) if self.event.is_set() else 0
 
 
 class Progress:
@@ -85,14 +88,15 @@ class Progress:
         self._last = self.t0
         self.shown = False
 
-    def __call__(self, done: int, total: int) -> None:
+    def __call__(self, done: int, total: int | None, state: str = "") -> None:
         if self.quiet:
             return
         now = time.monotonic()
         if now - self._last < (1.0 if self.tty else 10.0):
             return
         self._last = now
-        line = f"{self.label}: {done}/{total} cycles ({100 * done / total:.0f} %), {now - self.t0:.0f} s"
+        of = f"/{total} cycles ({100 * done / total:.0f} %)" if total else " cycles"
+        line = f"{self.label}: {done}{of}, {now - self.t0:.0f} s" + (f", {state}" if state else "")
         print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", file=sys.stderr)
         self.shown = True
 
@@ -233,3 +237,71 @@ def open_log(args, cfg, duration: float, role: str):
         period_s=cfg.timing.period_s,
         metadata={"role": role, "config": str(args.config), "argv": " ".join(sys.argv)},
     )
+
+
+def add_operation_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of a daemon an operator runs: arming, dry run, the control socket."""
+    parser.add_argument(
+        "--arm",
+        action="store_true",
+        help="arm at start: run (clearing a latched rig fault first) once the rig is ready",
+    )
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="run the whole loop and log the commands it would send, but send mode 0",
+    )
+    parser.add_argument(
+        "--ctl-socket",
+        nargs="?",
+        const="",
+        metavar="PATH",
+        help="serve `hil ctl` on a Unix socket (no PATH: the default one, see `hil ctl --help`); "
+        "the daemon then stays up in stopped and fault until `hil ctl shutdown` or SIGTERM, "
+        "and --duration is its lifetime (default: unlimited)",
+    )
+    parser.add_argument(
+        "--instance",
+        metavar="NAME",
+        help="instance name (several rigs on one PC): names the default socket",
+    )
+
+
+def ctl_socket_path(args, cfg) -> str | None:
+    """The control socket asked for: --ctl-socket [PATH], else operation.ctl_socket."""
+    want = getattr(args, "ctl_socket", None)
+    if want is None:
+        want = cfg.operation.ctl_socket
+    if want is None:
+        return None
+    if want:
+        return want
+    from hil.daemon.ctl import default_socket_path
+
+    return str(default_socket_path(getattr(args, "instance", None)))
+
+
+def daemon_duration(args, cfg, socket_path: str | None) -> float:
+    """The run's length: with a control socket, --duration or unlimited (math.inf)."""
+    if socket_path is not None and args.duration is None:
+        return math.inf
+    return checked_duration(cfg, args.duration)
+
+
+@contextlib.contextmanager
+def control_socket(loop, path: str | None, group: str | None):
+    """Serve ``hil ctl`` for ``loop`` on ``path`` (nothing when None) while the block runs."""
+    if path is None:
+        yield None
+        return
+    from hil.daemon.ctl import CtlServer
+    from hil.daemon.operator import make_handler
+
+    desk = loop.desk
+    server = CtlServer(path, make_handler(loop, desk), group=group, on_event=desk.note)
+    server.start()
+    loop.event("info", f"control socket {path}")
+    try:
+        yield server
+    finally:
+        server.close()

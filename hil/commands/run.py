@@ -12,12 +12,16 @@ from hil.commands.common import (
     Stopper,
     add_bus_arguments,
     add_common_arguments,
-    checked_duration,
+    add_operation_arguments,
+    control_socket,
+    ctl_socket_path,
+    daemon_duration,
     emit_summary,
     open_log,
     summary,
 )
 from hil.config import load_config
+from hil.schema import ConfigError
 
 HELP = "run the control daemon against a rig on a CAN bus (rig PC / vcan)"
 DESCRIPTION = """\
@@ -40,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", help="YAML experiment config")
     add_bus_arguments(parser)
     add_common_arguments(parser)
+    add_operation_arguments(parser)
     parser.add_argument(
         "--lockstep",
         action="store_true",
@@ -54,20 +59,31 @@ def run(args: argparse.Namespace) -> int:
 
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
-    duration = checked_duration(cfg, args.duration)
+    sock = ctl_socket_path(args, cfg)
+    if sock is None and not (args.arm or args.dry_run):
+        raise ConfigError(
+            "--arm",
+            False,
+            "nothing would arm this run: give --arm, --dry-run, or --ctl-socket "
+            "to arm it with `hil ctl arm`",
+        )
+    duration = daemon_duration(args, cfg, sock)
     bitrate = getattr(args, "bitrate", None) or cfg.bus.bitrate
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     checked_bus_load(cfg, proto, bitrate)
-    sink = open_log(args, cfg, duration, "hil run")
-    try:
+    try:  # the bus first: a bus that cannot be opened leaves no log behind
         raw_bus = open_bus_from(cfg.bus, args)
     except BusOpenError as exc:
-        sink.close()
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
+    try:
+        sink = open_log(args, cfg, min(duration, 3600.0), "hil run")
+    except BaseException:
+        raw_bus.shutdown()
+        raise
     progress = Progress(f"hil run {Path(args.config).name}", args.quiet or args.json)
     try:
-        result = _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress)
+        result = _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock)
     finally:
         progress.done()
         res = sink.close()
@@ -80,11 +96,12 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result.state in ("finished", "stopped") and (log is None or log.complete) else 1
 
 
-def _run_loop(args, cfg, proto, raw_bus, sink, duration: float, bitrate: int, progress):
+def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock):
     """The loop over the opened bus until it ends; a lost bus is an ``error`` result."""
     from drivers.bus import BusLost, RigBus
     from drivers.protocol import DAEMON_RX
     from hil.daemon.loop import ControlLoop
+    from hil.daemon.operator import OperatorDesk
     from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
     from hil.mcapio import CONFIG, config_record
 
@@ -107,6 +124,10 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration: float, bitrate: int, pr
             on_progress=progress,
             protocol=proto,
             bitrate=bitrate,
+            armed=args.arm or args.dry_run,
+            dry_run=args.dry_run,
+            desk=None if sock is None else OperatorDesk(),
+            keep_traces=sock is None,
         )
         if not args.lockstep:
             rep = apply_realtime(cfg.timing.realtime)
@@ -116,7 +137,8 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration: float, bitrate: int, pr
                 loop.event("warning", f"realtime: {what}")
         loop.event("info", f"bus: {raw_bus.channel_info}")
         try:
-            return loop.run()
+            with control_socket(loop, sock, cfg.operation.ctl_group):
+                return loop.run()
         except BusLost as exc:
             loop.result.state, loop.result.reason = "error", str(exc)
             return loop.result

@@ -10,12 +10,16 @@ from hil.commands.common import (
     Progress,
     Stopper,
     add_common_arguments,
-    checked_duration,
+    add_operation_arguments,
+    control_socket,
+    ctl_socket_path,
+    daemon_duration,
     emit_summary,
     open_log,
     summary,
 )
 from hil.config import DEFAULT_CONFIG, load_config
+from hil.schema import ConfigError
 
 HELP = "daemon loop and emulator in one process, lockstep, on an in-process CAN channel"
 DESCRIPTION = """\
@@ -40,6 +44,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_common_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="encoder-noise seed (default 0)")
+    parser.add_argument(
+        "--wall-clock",
+        action="store_true",
+        help="pace the loop by the wall clock (1 kHz, as on a rig) with the control socket on, "
+        "so every `hil ctl` command can be practised without CAN; not armed until --arm or "
+        "`hil ctl arm`",
+    )
+    add_operation_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,10 +62,15 @@ def run(args: argparse.Namespace) -> int:
 
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
-    duration = checked_duration(cfg, args.duration)
+    if args.wall_clock and args.ctl_socket is None:
+        args.ctl_socket = ""  # the default socket
+    sock = ctl_socket_path(args, cfg) if args.wall_clock else None
+    if args.ctl_socket is not None and not args.wall_clock:
+        raise ConfigError("--ctl-socket", args.ctl_socket, "needs --wall-clock in hil sim")
+    duration = daemon_duration(args, cfg, sock)
     check_sim_config(cfg)
     checked_bus_load(cfg, Protocol(cfg.bus.node_id, cfg.bus.id_base))
-    sink = open_log(args, cfg, duration, "hil sim")
+    sink = open_log(args, cfg, min(duration, 3600.0), "hil sim")
     progress = Progress(f"hil sim {Path(args.config).name}", args.quiet or args.json)
     log = None
     try:
@@ -66,6 +83,12 @@ def run(args: argparse.Namespace) -> int:
                 should_stop=stop,
                 on_progress=progress,
                 seed=args.seed,
+                wall_clock=args.wall_clock,
+                armed=args.arm or args.dry_run or not args.wall_clock,
+                dry_run=args.dry_run,
+                serve=(lambda loop: control_socket(loop, sock, cfg.operation.ctl_group))
+                if sock
+                else None,
             )
     finally:
         progress.done()

@@ -6,29 +6,45 @@ cycle record and the events. No bus, no clock, no sink: :class:`~hil.daemon.loop
 owns time and I/O, and a rig layer (:class:`~hil.daemon.rig.RigLink`) maps frames to
 :class:`Measurement` and :class:`Command` to frames, so another rig profile (CiA 402) can sit
 under the same supervisor. Like the emulator's ``handle``/``poll``, it is tested on its own.
+The operator's acts (:meth:`arm`, :meth:`disarm`, :meth:`stop`, :meth:`estop`,
+:meth:`reset`) are called between steps; the rig's heartbeats and EMCYs are reported with
+:meth:`rig_heartbeat` and :meth:`rig_emcy`.
 
-The rules it keeps (docs/design.md, "One control cycle" and "Missed or late data"):
+The rules it keeps (docs/daemon.md, "States" and "Faults"; docs/design.md, "Missed or late
+data"):
 
-- States: ``starting`` (mode 0 until a measurement arrives) -> ``running``; a latched rig
-  fault at start -> ``resetting``: a fault-reset *edge* (0 then 1, one per cycle) until the
-  fault clears; still latched after :data:`RESET_ATTEMPTS` edges: ``fault``. A rig fault while
-  running is ``fault``. ``fault`` sends mode 0 and is left only by a new supervisor.
+- States: ``init`` -> ``ready`` (a measurement, and the rig's HEARTBEAT when heartbeats are
+  checked; mode 0 meanwhile) -> ``armed`` (only by :meth:`arm`, the operator's act; a latched
+  rig fault is cleared there with fault-reset *edges*, 0 then 1, one level per cycle, and
+  still latched after :data:`RESET_ATTEMPTS` edges is ``fault``) -> ``running`` (the
+  controller, from rest) -> ``stopping`` (:meth:`stop`: the setpoint ramps to zero at
+  ``operation.stop_ramp_rad_s2`` under closed-loop control and is held there for
+  ``operation.stop_hold_s``) -> ``stopped`` (mode 0; :meth:`arm` runs again). ``fault`` from
+  anywhere sends mode 0 and is left only by :meth:`reset` (to ``init``); nothing re-enables
+  by itself.
 - A missing measurement repeats the last one (speed held) and still gives a command.
   Skipped deadlines and missing measurements in a row count toward
   ``max_missed_cycles``; one more is ``fault``.
 - The controller is stepped once per skipped deadline, on the sample held over those
   deadlines (the last one before this cycle's), then once on this cycle's, so its operators
   keep a uniform grid; the drive's saturation bit is fed to it (anti-windup).
+- Faults while the drive may be enabled (armed, running, stopping): the rig's fault,
+  watchdog or SYNC-loss bit, its HEARTBEAT in state fault or silent beyond
+  ``operation.rig_heartbeat_timeout_s``, an EMCY, a changed rig boot counter; in any state
+  but ``fault``: a non-finite speed, the controller's fault flag, the trips of
+  :mod:`hil.daemon.guards` (speed, following error, stall).
 """
 
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from drivers.encoder import CountUnwrapper, EncoderParams, SpeedEstimator
 from hil.control.base import Controller
+from hil.daemon.guards import TripLimits, Trips
 
 #: fault-reset edges tried before a rig fault that does not clear is a FAULT
 RESET_ATTEMPTS = 3
@@ -61,10 +77,23 @@ class CommandMode(enum.IntEnum):
 class State(enum.StrEnum):
     """The supervisor's states, as logged in the cycle record's ``state``."""
 
-    STARTING = "starting"
-    RESETTING = "resetting"
+    INIT = "init"
+    READY = "ready"
+    ARMED = "armed"
     RUNNING = "running"
+    STOPPING = "stopping"
+    STOPPED = "stopped"
     FAULT = "fault"
+
+
+#: states in which the drive may be enabled (rig faults, heartbeats and EMCYs trip here)
+ACTIVE = frozenset({State.ARMED, State.RUNNING, State.STOPPING})
+#: states in which the controller runs
+CONTROLLING = frozenset({State.RUNNING, State.STOPPING})
+
+
+class Refused(Exception):
+    """An operator's act that the current state does not allow (the message says why)."""
 
 
 class Measurement(NamedTuple):
@@ -112,6 +141,7 @@ class CycleStep:
     rate_limited: bool = False
     encoder_missing: bool = False
     missed_in_a_row: int = 0
+    setpoint_rad_s: float = 0.0  #: the setpoint used: the given one, or the stop ramp's
     events: list[tuple[str, str]] = field(default_factory=list)
 
 
@@ -124,8 +154,16 @@ class SupervisorCounters:
     saturated_cycles: int = 0
 
 
+@dataclass(frozen=True)
+class StopProfile:
+    """How ``stopping`` brings the load to rest: a setpoint ramp, then a hold at zero."""
+
+    ramp_rad_s2: float = 500.0
+    hold_s: float = 0.05
+
+
 class Supervisor:
-    """States, missed data, the reset edge and the controller call of one run."""
+    """States, faults, missed data, the reset edge and the controller call of one run."""
 
     def __init__(
         self,
@@ -136,15 +174,20 @@ class Supervisor:
         command_mode: CommandMode,
         max_missed_cycles: int,
         output_limits: tuple[float, float],
+        trips: TripLimits | None = None,
+        stop: StopProfile | None = None,
     ):
         self.controller = controller
         self.period_s = period_s
         self.command_mode = CommandMode(command_mode)
         self.max_missed = max_missed_cycles
         self.lower, self.upper = output_limits
-        self.state = State.STARTING
+        self.stop_profile = stop or StopProfile()
+        self.trips = Trips(trips or TripLimits(), period_s)
+        self.state = State.INIT
         self.fault_reason = ""
         self.counters = SupervisorCounters()
+        self.running_since: int | None = None  #: cycle index at which ``running`` began
         self._unwrap = CountUnwrapper(encoder.counter_bits)
         self._speed = SpeedEstimator(encoder)
         self._held = Measurement(0, 0, 0)
@@ -154,50 +197,92 @@ class Supervisor:
         self._missed_row = 0
         self._reset_phase = 0
         self._reset_tries = 0
+        self._arm_pending = False
+        self._latched_at_arm = False
+        self._after_stop = State.STOPPED
+        self._stop_sp = 0.0
+        self._hold_left = 0
+        self._last_sp = 0.0
+        self._rig_heard_s: float | None = None
+        self._rig_boot: int | None = None
+        self._pending: list[tuple[str, str]] = []  # events of acts and reports between steps
         self._out = CycleStep(OFF, self.state, 0, 0, 0, 0, 0.0, False)
 
     @classmethod
-    def from_config(cls, cfg, controller: Controller | None = None) -> Supervisor:
-        """The supervisor of an experiment config (its controller built unless given)."""
+    def from_config(
+        cls, cfg, controller: Controller | None = None, *, armed: bool = False
+    ) -> Supervisor:
+        """The supervisor of an experiment config (its controller built unless given);
+        ``armed``: armed from the start (``hil sim``, ``hil run --arm``)."""
         from hil.daemon.controller_builder import build_controller
 
-        return cls(
+        op = cfg.operation
+        sup = cls(
             controller or build_controller(cfg),
             period_s=cfg.timing.period_s,
             encoder=cfg.encoder,
             command_mode=CommandMode.from_config(cfg.limits.command_mode),
             max_missed_cycles=cfg.timing.max_missed_cycles,
             output_limits=(cfg.limits.lower, cfg.limits.output_max),
+            trips=TripLimits.from_config(cfg),
+            stop=StopProfile(op.stop_ramp_rad_s2, op.stop_hold_s),
         )
+        if armed:
+            sup.arm("start")
+        return sup
 
-    # ---- the cycle ----------------------------------------------------------------------
+    # ---- the operator's acts (between steps) ---------------------------------------------
 
-    def step(
-        self, n: int, measurement: Measurement | None, *, skipped: int, setpoint: float
-    ) -> CycleStep:
-        """Cycle ``n`` (deadline index): ``skipped`` deadlines passed unserved just before it."""
-        out = self._out
-        events = out.events
-        events.clear()
-        held = (self._speed_rad_s, bool(self._held.status & _DRIVE_SATURATED))
-        gap = self._measure(n, measurement, skipped, events)
-        rig_fault = measurement is not None and bool(measurement.status & _FAULT)
-        if rig_fault or gap > self.max_missed or self.state is not State.RUNNING:
-            self._transition(gap, measurement, rig_fault, events)
-        reset = self._reset_edge(events) if self.state is State.RESETTING else False
-        m = self._held
-        out.count, out.count_unwrapped, out.rig_time_us = m.count, self._count, m.rig_time_us
-        out.status, out.speed_rad_s = m.status, self._speed_rad_s
-        out.drive_saturated = bool(m.status & _DRIVE_SATURATED)
-        out.encoder_missing, out.missed_in_a_row = measurement is None, self._missed_row
-        out.command_raw = out.integrator_state = 0.0
-        out.rate_limited = False
-        if self.state is State.RUNNING:
-            self._control(out, skipped, held, setpoint)
-        else:
-            out.command = _RESET if reset else OFF
-        out.state = self.state
-        return out
+    def arm(self, who: str = "operator") -> str:
+        """Arm: from ``ready`` or ``stopped`` at once; from ``init`` once the rig is ready."""
+        state = self.state
+        if state in (State.READY, State.STOPPED):
+            self._arm_now(who)
+            return "armed"
+        if state is State.INIT:
+            self._arm_pending = True
+            return "armed: runs once the rig is ready"
+        if state in ACTIVE:
+            return f"already {state}"
+        raise Refused(f"cannot arm in state {state}: {self.fault_reason} (reset first)")
+
+    def disarm(self, who: str = "operator") -> str:
+        """Back to ``ready``: at once when armed, through the stop ramp when running."""
+        self._arm_pending = False
+        state = self.state
+        if state is State.ARMED or state is State.STOPPED:
+            self._enter(State.READY, f"disarmed by {who}", self._pending)
+        elif state in CONTROLLING:
+            self._begin_stop(who, then=State.READY)
+        elif state is State.FAULT:
+            raise Refused(f"cannot disarm in state fault: {self.fault_reason} (reset first)")
+        return f"disarmed ({self.state})"
+
+    def stop(self, who: str = "operator") -> str:
+        """End the run: ``running`` ramps down (``stopping``); not running: ``stopped``."""
+        self._arm_pending = False
+        state = self.state
+        if state in CONTROLLING:
+            self._begin_stop(who, then=State.STOPPED)
+        elif state in (State.INIT, State.READY, State.ARMED):
+            self._enter(State.STOPPED, f"stop by {who}", self._pending)
+        return f"stopping ({self.state})"
+
+    def estop(self, who: str = "operator") -> str:
+        """FAULT from any state: mode 0 in the next command."""
+        self._arm_pending = False
+        self._enter(State.FAULT, f"emergency stop by {who}", self._pending)
+        return "fault (emergency stop)"
+
+    def reset(self, who: str = "operator") -> str:
+        """Leave ``fault`` for ``init``: the rig must be ready again, and armed again."""
+        if self.state is not State.FAULT:
+            raise Refused(f"reset is for state fault; the state is {self.state}")
+        self._missed_row = 0
+        self._rig_heard_s = None
+        self._enter(State.INIT, f"reset by {who} (was: {self.fault_reason})", self._pending)
+        self.fault_reason = ""
+        return "init"
 
     def fault(self, why: str) -> list[tuple[str, str]]:
         """Enter ``fault`` from outside the cycle (the loop's lockstep abort, an error)."""
@@ -205,7 +290,99 @@ class Supervisor:
         self._enter(State.FAULT, why, events)
         return events
 
+    @property
+    def last_step(self) -> CycleStep:
+        """The last step's result (the object :meth:`step` reuses)."""
+        return self._out
+
+    def retune(self, cfg) -> None:
+        """A new config's limits, trips and stop profile (its controller is switched by the
+        caller, bumplessly); the trip timers restart."""
+        self.lower, self.upper = cfg.limits.lower, cfg.limits.output_max
+        self.trips = Trips(TripLimits.from_config(cfg), self.period_s)
+        op = cfg.operation
+        self.stop_profile = StopProfile(op.stop_ramp_rad_s2, op.stop_hold_s)
+
+    def take_events(self) -> list[tuple[str, str]]:
+        """The events of the acts and reports since the last step (then they are not in the
+        next step's events)."""
+        events, self._pending = self._pending, []
+        return events
+
+    def stop_cycles_bound(self) -> int:
+        """Cycles a stop begun now may take: the ramp from the last setpoint, the hold, a
+        margin of 10 (the loop forces mode 0 after that)."""
+        p = self.stop_profile
+        ramp = abs(self._last_sp) / (p.ramp_rad_s2 * self.period_s)
+        return math.ceil(ramp) + round(p.hold_s / self.period_s) + 10
+
+    # ---- the rig's reports (between steps) -----------------------------------------------
+
+    def rig_heartbeat(self, now_s: float, state: str, boot_counter: int) -> None:
+        """A rig HEARTBEAT heard at ``now_s`` (the loop's health clock)."""
+        self._rig_heard_s = now_s
+        rebooted = self._rig_boot is not None and boot_counter != self._rig_boot
+        self._rig_boot = boot_counter
+        if self.state in ACTIVE:
+            if rebooted or state == "boot_up":
+                self._enter(
+                    State.FAULT, f"rig rebooted (boot counter {boot_counter})", self._pending
+                )
+            elif state == "fault":
+                self._enter(State.FAULT, "rig HEARTBEAT in state fault", self._pending)
+
+    def rig_emcy(self, code: str) -> None:
+        """A rig EMCY: a FAULT while the drive may be enabled (``no_error`` is not)."""
+        if code != "no_error" and self.state in ACTIVE:
+            self._enter(State.FAULT, f"rig EMCY {code}", self._pending)
+
+    # ---- the cycle ----------------------------------------------------------------------
+
+    def step(
+        self,
+        n: int,
+        measurement: Measurement | None,
+        *,
+        skipped: int,
+        setpoint: float,
+        now_s: float | None = None,
+    ) -> CycleStep:
+        """Cycle ``n`` (deadline index): ``skipped`` deadlines passed unserved just before it;
+        ``now_s``: the clock of the rig-heartbeat rule (None: heartbeats are not checked)."""
+        out = self._out
+        events = out.events
+        events.clear()
+        if self._pending:
+            events.extend(self._pending)
+            self._pending.clear()
+        held = (self._speed_rad_s, bool(self._held.status & _DRIVE_SATURATED))
+        gap = self._measure(n, measurement, skipped, events)
+        if self.state is not State.FAULT:
+            self._health(gap, measurement, now_s, events)
+        if self.state is not State.FAULT and self.state is not State.STOPPED:
+            self._advance(n, measurement, now_s, events)
+        reset = self._reset_edge(events) if self.state is State.ARMED else False
+        self._fill(out, measurement)
+        if self.state is State.STOPPING:
+            setpoint = self._stopping_setpoint(events)
+        out.setpoint_rad_s = setpoint
+        if self.state in CONTROLLING:
+            self._control(out, skipped, held, setpoint, events)
+        if self.state not in CONTROLLING:
+            out.command = _RESET if reset else OFF
+        out.state = self.state
+        return out
+
     # ---- its parts ----------------------------------------------------------------------
+
+    def _fill(self, out: CycleStep, measurement: Measurement | None) -> None:
+        m = self._held
+        out.count, out.count_unwrapped, out.rig_time_us = m.count, self._count, m.rig_time_us
+        out.status, out.speed_rad_s = m.status, self._speed_rad_s
+        out.drive_saturated = bool(m.status & _DRIVE_SATURATED)
+        out.encoder_missing, out.missed_in_a_row = measurement is None, self._missed_row
+        out.command_raw = out.integrator_state = 0.0
+        out.rate_limited = False
 
     def _measure(
         self, n: int, m: Measurement | None, skipped: int, events: list[tuple[str, str]]
@@ -226,34 +403,72 @@ class Supervisor:
         gap, self._missed_row = self._missed_row, 0
         return gap
 
-    def _transition(
-        self, gap: int, m: Measurement | None, rig_fault: bool, events: list[tuple[str, str]]
+    def _health(
+        self, gap: int, m: Measurement | None, now_s: float | None, events: list[tuple[str, str]]
     ) -> None:
-        state = self.state
+        """The faults of the measurement and the rig's liveness."""
+        why = None
         if gap > self.max_missed:
-            self._enter(
-                State.FAULT,
+            why = (
                 f"{gap} cycles in a row without ENCODER "
-                f"(timing.max_missed_cycles = {self.max_missed})",
+                f"(timing.max_missed_cycles = {self.max_missed})"
+            )
+        elif self.state in ACTIVE:
+            why = self.trips.heartbeat(now_s, self._rig_heard_s)
+            if why is None and m is not None and self.state is not State.ARMED:
+                why = _rig_fault(m.status)
+        if why is not None:
+            self._enter(State.FAULT, why, events)
+
+    def _advance(
+        self, n: int, m: Measurement | None, now_s: float | None, events: list[tuple[str, str]]
+    ) -> None:
+        """init -> ready -> (armed, if asked) -> running, as far as this cycle allows."""
+        if self.state is State.INIT and m is not None:
+            if now_s is None or self.trips.limits.rig_heartbeat_timeout_s is None:
+                self._enter(State.READY, "rig answers", events)
+            elif self._rig_heard_s is not None:
+                self._enter(State.READY, "rig answers and its HEARTBEAT is heard", events)
+        if self.state is State.READY and self._arm_pending:
+            self._arm_pending = False
+            self._arm_now("start", events)
+        if self.state is State.ARMED and m is not None and not m.status & _FAULT:
+            self._enter(
+                State.RUNNING,
+                "rig fault cleared" if self._latched_at_arm else "rig enabled",
                 events,
             )
-        elif state is State.STARTING and m is not None:
-            if rig_fault:
-                self._enter(State.RESETTING, "rig reports a latched fault", events)
-                self._reset_phase = self._reset_tries = 0
-            else:
-                self._enter(State.RUNNING, "rig ready", events)
-        elif state is State.RESETTING and m is not None and not rig_fault:
-            self._enter(State.RUNNING, "rig fault cleared", events)
-        elif state is State.RUNNING and rig_fault:
-            bits = (RigStatus.WATCHDOG_TRIPPED, RigStatus.SYNC_LOST)
-            why = [b.name.lower() for b in bits if m.status & b]
-            self._enter(
-                State.FAULT, f"rig fault while running ({', '.join(why) or 'fault bit'})", events
-            )
+            self.running_since = n
+            self.controller.reset()
+            self.trips.clear()
+
+    def _arm_now(self, who: str, events: list[tuple[str, str]] | None = None) -> None:
+        latched = self._latched_at_arm = bool(self._held.status & _FAULT)
+        why = f"armed by {who}" + ("; rig fault latched: fault-reset edges" if latched else "")
+        self._enter(State.ARMED, why, self._pending if events is None else events)
+        self._reset_phase = self._reset_tries = 0
+
+    def _begin_stop(self, who: str, then: State) -> None:
+        self._after_stop = then
+        self._stop_sp = self._last_sp
+        self._hold_left = max(0, round(self.stop_profile.hold_s / self.period_s))
+        self._enter(State.STOPPING, f"stop by {who}: setpoint ramps to 0", self._pending)
+
+    def _stopping_setpoint(self, events: list[tuple[str, str]]) -> float:
+        """The ramp's setpoint this cycle; at zero for ``hold_s``, then the stop's end state."""
+        dv = self.stop_profile.ramp_rad_s2 * self.period_s
+        sp = self._stop_sp
+        self._stop_sp = sp = 0.0 if abs(sp) <= dv else (sp - dv if sp > 0 else sp + dv)
+        if sp == 0.0:
+            if self._hold_left <= 0:
+                self._enter(self._after_stop, "setpoint ramp done: mode 0", events)
+            self._hold_left -= 1
+        return sp
 
     def _reset_edge(self, events: list[tuple[str, str]]) -> bool:
         """This cycle's fault-reset level: 0, 1, 0, 1, ... (one edge per two cycles)."""
+        if not self._held.status & _FAULT:
+            return False
         reset = bool(self._reset_phase & 1)
         self._reset_phase += 1
         if reset:
@@ -262,12 +477,22 @@ class Supervisor:
             self._enter(
                 State.FAULT, f"rig fault does not clear after {RESET_ATTEMPTS} reset edges", events
             )
-        return reset and self.state is State.RESETTING
+        return reset and self.state is State.ARMED
 
     def _control(
-        self, out: CycleStep, skipped: int, held: tuple[float, bool], setpoint: float
+        self,
+        out: CycleStep,
+        skipped: int,
+        held: tuple[float, bool],
+        setpoint: float,
+        events: list[tuple[str, str]],
     ) -> None:
         """The controller's step; first one per skipped deadline, on the sample held then."""
+        self._last_sp = setpoint
+        why = self.trips.measured(out.speed_rad_s, setpoint, 1 + skipped)
+        if why is not None:
+            self._enter(State.FAULT, why, events)
+            return
         ctrl = self.controller
         held_speed, held_sat = held
         for _ in range(skipped):  # keep the operators' grid uniform
@@ -281,6 +506,9 @@ class Supervisor:
         out.rate_limited = u.u != clamped
         self.counters.running_cycles += 1
         self.counters.saturated_cycles += 1 if u.saturated else 0
+        why = self.trips.commanded(u.saturated, u.fault, 1 + skipped)
+        if why is not None:
+            self._enter(State.FAULT, why, events)
 
     def _enter(self, state: State, why: str, events: list[tuple[str, str]]) -> None:
         if state is not self.state:
@@ -289,3 +517,11 @@ class Supervisor:
             self.state = state
             if state is State.FAULT:
                 self.fault_reason = why
+
+
+def _rig_fault(status: int) -> str | None:
+    """The cause of a rig fault in a measurement's status, or None."""
+    bits = [b.name.lower() for b in (RigStatus.WATCHDOG_TRIPPED, RigStatus.SYNC_LOST) if status & b]
+    if status & _FAULT or bits:
+        return f"rig fault while running ({', '.join(bits) or 'fault bit'})"
+    return None

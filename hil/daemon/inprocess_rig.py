@@ -15,6 +15,7 @@ process would trip on a pause of the simulation (a GC, a slow disk) and make run
 
 from __future__ import annotations
 
+import contextlib
 import uuid
 from array import array
 from collections.abc import Callable
@@ -27,9 +28,10 @@ from drivers.inprocess import in_process_pair
 from drivers.protocol import DAEMON_RX, Protocol
 from hil.daemon.cycle import CommandMode
 from hil.daemon.loop import ControlLoop
+from hil.daemon.operator import OperatorDesk
 from hil.daemon.result import LoopResult
 from hil.daemon.rig import MODE_NAMES
-from hil.daemon.timing import SimulatedClock
+from hil.daemon.timing import MonotonicClock, SimulatedClock
 from hil.mcapio.sink import NullSink, Sink
 from hil.mcapio.topics import PLANT_STATE
 from hil.schema import ConfigError
@@ -136,11 +138,19 @@ def run_sim(
     on_progress: Callable[[int, int], object] | None = None,
     tamper: Callable[[can.Message], can.Message | None] | None = None,
     seed: int = 0,
+    wall_clock: bool = False,
+    armed: bool = True,
+    dry_run: bool = False,
+    serve: Callable[[ControlLoop], contextlib.AbstractContextManager] | None = None,
 ) -> SimRun:
-    """One lockstep run of ``cfg`` in this process; the caller owns (and closes) ``sink``."""
+    """One run of ``cfg`` in this process, lockstep or (``wall_clock``) paced at the real
+    period; ``serve(loop)`` is entered around the run (the control socket). The caller owns
+    (and closes) ``sink``."""
     sink = sink or NullSink()
     settings = check_sim_config(cfg)
-    clock = SimulatedClock()
+    clock = (
+        MonotonicClock(round(cfg.timing.realtime.spin_us * 1e3)) if wall_clock else SimulatedClock()
+    )
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     true_speed = array("d")
 
@@ -162,8 +172,14 @@ def run_sim(
             on_progress=on_progress,
             protocol=proto,
             answers_synchronously=True,
+            armed=armed,  # a lockstep simulation has no operator to arm it
+            dry_run=dry_run,
+            ramp_at_end=wall_clock,  # lockstep ends at its duration, as the papers' runs do
+            desk=OperatorDesk() if serve is not None else None,
+            keep_traces=serve is None,
         )
-        result = loop.run()
+        with serve(loop) if serve is not None else contextlib.nullcontext():
+            result = loop.run()
     finally:
         rig.shutdown()
     return SimRun(result, true_speed, rig.emulator.counters())

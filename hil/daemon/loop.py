@@ -26,6 +26,7 @@ Timing rules (the supervisor keeps the others; docs/design.md, "One control cycl
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -33,7 +34,16 @@ import can
 
 from drivers.protocol import Protocol
 from hil.daemon.busload import checked_bus_load
-from hil.daemon.cycle import OFF, CommandMode, CycleStep, Measurement, State, Supervisor
+from hil.daemon.cycle import (
+    CONTROLLING,
+    OFF,
+    CommandMode,
+    CycleStep,
+    Measurement,
+    State,
+    Supervisor,
+)
+from hil.daemon.operator import OperatorDesk
 from hil.daemon.result import LoopResult
 from hil.daemon.rig import HilRigLink, RigLink
 from hil.daemon.setpoint import SetpointProfile
@@ -73,6 +83,12 @@ class ControlLoop:
         bitrate: int | None = None,
         answers_synchronously: bool = False,
         rig_profile: RigProfile = HilRigLink,
+        armed: bool = False,
+        dry_run: bool = False,
+        desk: OperatorDesk | None = None,
+        keep_traces: bool = True,
+        boot_counter: int = 0,
+        ramp_at_end: bool = True,
     ):
         self.cfg = cfg
         self.clock = clock
@@ -89,14 +105,25 @@ class ControlLoop:
         self.period_s = cfg.timing.period_s
         self.period_ns = round(cfg.timing.period_s * 1e9)
         self.duration_s = cfg.duration_s if duration_s is None else duration_s
-        self.n_end = max(1, round(self.duration_s / cfg.timing.period_s))
+        #: the cycle at which the run stops (ramp, then mode 0); None: only a stop ends it
+        self.n_end: int | None = (
+            None if self.duration_s == math.inf else max(1, round(self.duration_s / self.period_s))
+        )
+        self.desk = desk
+        self.dry_run = dry_run
+        self.keep_traces = keep_traces
+        #: the end of the run stops through the setpoint ramp (False: mode 0 at once, as a
+        #: lockstep simulation ends: nothing physical coasts)
+        self.ramp_at_end = ramp_at_end
         proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
         self.load = checked_bus_load(cfg, proto, bitrate)
         self.result = LoopResult(bus_load=self.load)
-        self.supervisor = Supervisor.from_config(cfg)
+        self.supervisor = Supervisor.from_config(cfg, armed=armed)
         self.setpoint = SetpointProfile(cfg.setpoint, cfg.timing.period_s)
         on_frame = self._log_frame if getattr(self.sink, "logs_frames", True) else None
-        self.rig = rig_profile(bus, proto, on_event=self.event, on_frame=on_frame)
+        self.rig = rig_profile(
+            bus, proto, on_event=self.event, on_frame=on_frame, boot_counter=boot_counter
+        )
         self.bus = bus
         self.jitter = JitterStats()
         self._stats_every = max(1, round(1.0 / cfg.timing.period_s))
@@ -107,6 +134,16 @@ class ControlLoop:
         self._last_cmd: tuple[int, CommandMode] | None = None  # (n, mode) last sent
         self._log_time: int | None = 0 if self.lockstep else None
         self._stopped = False
+        self._stop_asked = 0  # signals (or the end of the run) already handed to the supervisor
+        self._stop_by_n: int | None = None  # a stop not done by this cycle is forced
+        #: the clock of the rig-heartbeat rule: plant time in hil sim, the wall clock otherwise
+        self._health_now = (
+            (lambda: clock.now_ns() * 1e-9)
+            if (self.synchronous or not self.lockstep)
+            else time.monotonic
+        )
+        self._sp_origin = 0  # the cycle the setpoint profile's t = 0 is at
+        self.config_revision = 0
 
     @property
     def state(self) -> State:
@@ -130,6 +167,37 @@ class ControlLoop:
     def _events(self, events: list[tuple[str, str]]) -> None:
         for level, message in events:
             self.event(level, message)
+
+    log_events = _events
+
+    # ---- what the operator changes (at a cycle boundary: hil.daemon.operator) -----------
+
+    def set_profile(self, steps, n: int) -> None:
+        """New setpoint steps from cycle ``n`` on (t = 0 there), slewing from the current value."""
+        self.setpoint.replace(steps)
+        self._sp_origin = n
+
+    def apply_config(self, new, law, limits, changed: list[str], n: int, *, source: str) -> int:
+        """Swap in a validated config with its prebuilt law and limits (bumpless); log it as
+        a new /hil/config revision at seq ``n``. Returns the revision."""
+        from hil.mcapio import CONFIG, config_record
+
+        sup = self.supervisor
+        sup.controller.switch(law, limits)
+        sup.retune(new)
+        if any(k.startswith("setpoint.") for k in changed):
+            self.setpoint = SetpointProfile(new.setpoint, self.period_s)
+            self._sp_origin = n
+        self.cfg = new
+        self.config_revision += 1
+        rec = config_record(new, self.config_revision, changed=changed, source=source)
+        rec["seq"] = n
+        self._put(CONFIG, rec, self._log_time)
+        self.event(
+            "info",
+            f"config revision {self.config_revision} at seq {n}: {', '.join(changed)} ({source})",
+        )
+        return self.config_revision
 
     # ---- the run ------------------------------------------------------------------------
 
@@ -210,26 +278,59 @@ class ControlLoop:
     # ---- the cycles ---------------------------------------------------------------------
 
     def _cycles(self) -> None:
-        res = self.result
         t0 = self.clock.now_ns()
         if not self.lockstep:
             t0 += self.period_ns  # the first deadline: one period from now
         self._next_hb_ns = t0
         n = 0
-        while n < self.n_end:
-            if self.should_stop():
-                res.state, res.reason = "stopped", "signal"
-                return
+        while not self._ended(n):
             skipped = 0 if self.lockstep else self._skip_passed(t0, n)
             n += skipped
-            if n >= self.n_end:
-                break
             self._cycle(t0, n, skipped)
-            if self.state is State.FAULT:
-                self.result.state, self.result.reason = "fault", self.supervisor.fault_reason
-                return
             n += 1
-        res.state, res.reason = "finished", ""
+
+    def _ended(self, n: int) -> bool:
+        """Whether the run ends before cycle ``n``: hands stops to the supervisor (a signal,
+        the end of the run, ``hil ctl shutdown``) and ends once it has stopped."""
+        sup, res = self.supervisor, self.result
+        signals = self.should_stop()
+        if signals > self._stop_asked:
+            self._stop_asked = signals
+            if signals >= 2:  # a second signal: mode 0 now (the finally sends it)
+                res.state, res.reason = "stopped", "second signal: no ramp"
+                return True
+            self._begin_end("stopped", "signal", n)
+        elif self.desk is not None and self.desk.shutdown and self._stop_by_n is None:
+            self._begin_end("stopped", "shutdown", n)
+        elif self.n_end is not None and n >= self.n_end and self._stop_by_n is None:
+            if not self.ramp_at_end:
+                res.state, res.reason = "finished", ""
+                return True
+            self._begin_end("finished", "", n)
+        state = sup.state
+        if self._stop_by_n is None:  # no stop asked: a one-shot run ends on FAULT
+            if state is State.FAULT and self.desk is None:
+                res.state, res.reason = "fault", sup.fault_reason
+                return True
+            return False
+        if state is State.FAULT and self.desk is None:
+            res.state, res.reason = "fault", sup.fault_reason
+        if state in (State.STOPPED, State.FAULT, State.READY, State.INIT):
+            return True
+        if n > self._stop_by_n:
+            self.event("error", f"the stop did not end by cycle {self._stop_by_n}: mode 0 now")
+            return True
+        return False
+
+    def _begin_end(self, state: str, reason: str, n: int) -> None:
+        self.result.state, self.result.reason = state, reason
+        self._events(self._act("stop", reason or "end of run"))
+        self._stop_by_n = n + self.supervisor.stop_cycles_bound()
+
+    def _act(self, act: str, who: str) -> list[tuple[str, str]]:
+        """An operator's act on the supervisor; the events it caused (refusals raise)."""
+        getattr(self.supervisor, act)(who)
+        return self.supervisor.take_events()
 
     def _skip_passed(self, t0: int, n: int) -> int:
         """Deadlines already passed before cycle ``n`` (an overrun): skip to the latest one."""
@@ -256,17 +357,21 @@ class ControlLoop:
         t_sync = clock.now_ns()
         m = self._read_measurement(n, t_sync)
         t_enc = clock.now_ns() if m is not None else None
+        if self.rig.reports:
+            self._rig_reports()
+        if self.desk is not None and self.desk.pending:
+            self.desk.apply(self, n)
         # update
         t_s = n * self.period_s
-        reference, sp = self.setpoint.step(t_s)
+        reference, sp = self._setpoint(n)
         k0 = perf()
-        step = self.supervisor.step(n, m, skipped=skipped, setpoint=sp)
+        step = self.supervisor.step(n, m, skipped=skipped, setpoint=sp, now_s=self._health_now())
         compute_us = (perf() - k0) * 1e-3
         self._events(step.events)
         # write
         cmd = step.command
-        self.rig.command(n, cmd)
-        self._last_cmd = (n, cmd.mode)
+        self.rig.command(n, OFF if self.dry_run else cmd)
+        self._last_cmd = (n, CommandMode.OFF if self.dry_run else cmd.mode)
         t_cmd = clock.now_ns()
         c1 = perf()
         self._heartbeat(t_cmd)
@@ -279,9 +384,31 @@ class ControlLoop:
             CYCLE, self._cycle_record(n, t_s, reference, sp, step, skipped, timing), self._log_time
         )
         if self.result.cycles % self._stats_every == 0:
-            self._stats_record()
-            if self.on_progress is not None:
-                self.on_progress(n + 1, self.n_end)
+            self._once_a_second(n)
+
+    def _setpoint(self, n: int) -> tuple[float, float]:
+        """(reference, setpoint) of cycle ``n``: the profile's t = 0 is where running began."""
+        if self.supervisor.state not in CONTROLLING:
+            self._sp_origin = n
+            self.setpoint.restart()
+        return self.setpoint.step((n - self._sp_origin) * self.period_s)
+
+    def _rig_reports(self) -> None:
+        """The rig's heartbeats and EMCYs since the last cycle, to the supervisor."""
+        now, sup = self._health_now(), self.supervisor
+        for kind, what, boot in self.rig.reports:
+            if kind == "heartbeat":
+                sup.rig_heartbeat(now, what, boot)
+            else:
+                sup.rig_emcy(what)
+        self.rig.reports.clear()
+
+    def _once_a_second(self, n: int) -> None:
+        self._stats_record()
+        if not self.sink.writer_alive() and self.state is not State.FAULT:
+            self._events(self.supervisor.fault("the log writer is dead: the log is incomplete"))
+        if self.on_progress is not None:
+            self.on_progress(n + 1, self.n_end, str(self.state))
 
     def _read_measurement(self, n: int, sent_ns: int) -> Measurement | None:
         m = self.rig.read(n, self._timeout_left(sent_ns))
@@ -313,6 +440,8 @@ class ControlLoop:
         res = self.result
         res.cycles += 1
         res.last_seq = n
+        if not self.keep_traces:
+            return
         res.t_s.append(t_s)
         res.reference.append(reference)
         res.speed.append(step.speed_rad_s)
@@ -337,8 +466,8 @@ class ControlLoop:
             "position_rad": step.count_unwrapped * self.cfg.encoder.motor_rad_per_count,
             "speed_rad_s": step.speed_rad_s,
             "reference_rad_s": reference,
-            "setpoint_rad_s": sp,
-            "error_rad_s": sp - step.speed_rad_s,
+            "setpoint_rad_s": step.setpoint_rad_s,
+            "error_rad_s": step.setpoint_rad_s - step.speed_rad_s,
             "command_raw": step.command_raw,
             "command_applied": cmd.value,
             "command_mode": int(cmd.mode),
@@ -353,6 +482,9 @@ class ControlLoop:
             "encoder_missing": step.encoder_missing,
             "missed_in_a_row": step.missed_in_a_row,
             "skipped_cycles": skipped,
-            "flags": int(cmd.enable) | (int(cmd.fault_reset) << 1) | (int(sat) << 2),
+            "flags": int(cmd.enable)
+            | (int(cmd.fault_reset) << 1)
+            | (int(sat) << 2)
+            | (int(self.dry_run) << 3),
             "state": str(step.state),
         }

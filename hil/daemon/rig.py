@@ -30,8 +30,17 @@ from hil.daemon.cycle import Command, CommandMode, Measurement, RigStatus
 
 #: ENCODER status signals in :class:`RigStatus` bit order
 STATUS_SIGNALS = tuple(flag.name.lower() for flag in RigStatus)
-#: the supervisor's state -> DAEMON_HEARTBEAT.state (any other: ``ready``)
-HEARTBEAT_STATES = {"running": "enabled", "fault": "fault", "starting": "boot_up"}
+#: the supervisor's state -> DAEMON_HEARTBEAT.state, then the fallback for a DBC of protocol 1
+#: (which has no armed/stopping)
+HEARTBEAT_STATES = {
+    "init": ("boot_up",),
+    "ready": ("ready",),
+    "armed": ("armed", "ready"),
+    "running": ("enabled",),
+    "stopping": ("stopping", "enabled"),
+    "stopped": ("stopped",),
+    "fault": ("fault",),
+}
 MODE_NAMES = {
     CommandMode.OFF: "off",
     CommandMode.TORQUE: "torque_nm",
@@ -50,6 +59,8 @@ class RigLink(Protocol):
     heartbeat_period_s: float
     stale: int  #: measurements of an earlier cycle, dropped
     rig_boot_counter: int | None  #: the rig's boot counter, once it was heard
+    #: ``("heartbeat", state, boot_counter)`` / ``("emcy", code, None)`` not yet taken
+    reports: list[tuple[str, str, int | None]]
 
     def start_cycle(self, n: int) -> None:
         """Begin cycle ``n`` on the rig (SYNC)."""
@@ -92,6 +103,9 @@ class HilRigLink:
         self.stale = 0
         self.rig_boot_counter: int | None = None
         self.rig_events: Counter[str] = Counter()
+        #: ``("heartbeat", state, boot_counter)`` and ``("emcy", code, None)`` heard since the
+        #: loop last took them (it hands them to the supervisor)
+        self.reports: list[tuple[str, str, int | None]] = []
         self._enc_seq_mask = protocol.modulus(ENCODER, "seq") - 1
         self._modes = {m: protocol.choices(COMMAND, "mode")[n] for m, n in MODE_NAMES.items()}
         self._hb_states = protocol.choices(DAEMON_HEARTBEAT, "state")
@@ -124,7 +138,7 @@ class HilRigLink:
         )
 
     def heartbeat(self, state: str) -> None:
-        hb = HEARTBEAT_STATES.get(state, state if state == "stopped" else "ready")
+        hb = next(n for n in HEARTBEAT_STATES.get(state, ("ready",)) if n in self._hb_states)
         self._send(
             DAEMON_HEARTBEAT, {"state": self._hb_states[hb], "boot_counter": self.boot_counter}
         )
@@ -163,6 +177,7 @@ class HilRigLink:
         elif name == EMCY:
             code = self._emcy_codes.get(int(v["code"]), f"{int(v['code']):#06x}")
             self.rig_events[f"emcy_{code}"] += 1
+            self.reports.append(("emcy", code, None))
             self._on_event("info" if code == "no_error" else "warning", f"rig EMCY {code}")
         return None
 
@@ -176,6 +191,7 @@ class HilRigLink:
                 "warning", f"rig rebooted (boot counter {self.rig_boot_counter} -> {boot})"
             )
         self.rig_boot_counter = boot
+        self.reports.append(("heartbeat", state, boot))
 
     def malformed(self) -> dict[str, int]:
         return dict(self.decoder.malformed)

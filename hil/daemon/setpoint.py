@@ -13,6 +13,17 @@ class SetpointProfile:
         self._i = 0
         self._value: float | None = None
 
+    def restart(self) -> None:
+        """Back to t = 0 (a new run: the profile plays from where running begins)."""
+        self._i = 0
+        self._value = None
+
+    def replace(self, steps) -> None:
+        """New steps (``[(t_s, value), ...]``, t from the caller's new origin), continuing
+        from the current value (a slew limit ramps from it, not from zero)."""
+        self.steps = [(float(t), float(v)) for t, v in steps]
+        self._i = 0
+
     def target(self, t_s: float) -> float:
         steps = self.steps
         while self._i + 1 < len(steps) and steps[self._i + 1][0] <= t_s + 1e-12:

@@ -61,6 +61,10 @@ class MonotonicClock:
     def now_ns(self) -> int:
         return time.monotonic_ns()
 
+    def now_s(self) -> float:
+        """Seconds (the in-process emulator's clock in ``hil sim --wall-clock``)."""
+        return time.monotonic()
+
     def sleep_until(self, deadline_ns: int) -> int:
         return sleep_until_ns(deadline_ns, self.spin_ns)
 
@@ -215,3 +219,11 @@ class JitterStats:
             "overruns": self.overruns,
             "skipped_cycles": self.skipped,
         }
+
+
+def percentiles_us(samples) -> dict:
+    """``{"median", "p99", "max", "n"}`` of a run of samples (us); None values when empty."""
+    if not len(samples):
+        return {"median": None, "p99": None, "max": None, "n": 0}
+    m, p, x = _pcts(samples)
+    return {"median": m, "p99": p, "max": x, "n": len(samples)}

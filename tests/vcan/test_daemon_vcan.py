@@ -87,7 +87,7 @@ def start_emulator(config: Path, tmp_path: Path, *args: str) -> subprocess.Popen
 
 
 def hil_run(config: Path, *args: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "hil", "run", str(config), "--json", "-q", *args]
+    cmd = [sys.executable, "-m", "hil", "run", str(config), "--json", "-q", "--arm", *args]
     return subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
