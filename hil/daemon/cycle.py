@@ -201,6 +201,7 @@ class Supervisor:
         self._latched_at_arm = False
         self._after_stop = State.STOPPED
         self._stop_sp = 0.0
+        self._stop_k = 0
         self._hold_left = 0
         self._last_sp = 0.0
         self._rig_heard_s: float | None = None
@@ -451,19 +452,21 @@ class Supervisor:
     def _begin_stop(self, who: str, then: State) -> None:
         self._after_stop = then
         self._stop_sp = self._last_sp
+        self._stop_k = 0
         self._hold_left = max(0, round(self.stop_profile.hold_s / self.period_s))
         self._enter(State.STOPPING, f"stop by {who}: setpoint ramps to 0", self._pending)
 
     def _stopping_setpoint(self, events: list[tuple[str, str]]) -> float:
-        """The ramp's setpoint this cycle; at zero for ``hold_s``, then the stop's end state."""
-        dv = self.stop_profile.ramp_rad_s2 * self.period_s
-        sp = self._stop_sp
-        self._stop_sp = sp = 0.0 if abs(sp) <= dv else (sp - dv if sp > 0 else sp + dv)
-        if sp == 0.0:
-            if self._hold_left <= 0:
-                self._enter(self._after_stop, "setpoint ramp done: mode 0", events)
-            self._hold_left -= 1
-        return sp
+        """The ramp's setpoint this cycle, ``sp0 - k * rate * T`` down to zero (a closed form:
+        no drift from summing steps); at zero for ``hold_s``, then the stop's end state."""
+        self._stop_k += 1
+        left = abs(self._stop_sp) - self._stop_k * self.stop_profile.ramp_rad_s2 * self.period_s
+        if left > 0.0:
+            return math.copysign(left, self._stop_sp)
+        if self._hold_left <= 0:
+            self._enter(self._after_stop, "setpoint ramp done: mode 0", events)
+        self._hold_left -= 1
+        return 0.0
 
     def _reset_edge(self, events: list[tuple[str, str]]) -> bool:
         """This cycle's fault-reset level: 0, 1, 0, 1, ... (one edge per two cycles)."""
