@@ -205,7 +205,6 @@ class IntegralLaw:
         "d_on_error",
         "integral",
         "_inc",
-        "_pd",
         "_method",
         "_kt_T",
     )
@@ -232,7 +231,6 @@ class IntegralLaw:
         self.d_on_error = d_on_error
         self.integral = 0.0
         self._inc = 0.0
-        self._pd = 0.0
         self.set_anti_windup("back_calculation", None)
 
     @property
@@ -247,7 +245,6 @@ class IntegralLaw:
     def reset(self) -> None:
         self.integral = 0.0
         self._inc = 0.0
-        self._pd = 0.0
         if self.deriv is not None:
             self.deriv.reset()
         if self.pre is not None:
@@ -262,7 +259,6 @@ class IntegralLaw:
         g = e if self.pre is None else self.pre.step(e)
         inc = self.period * self.ki * g
         self._inc = inc
-        self._pd = pd
         return self.integral + inc + pd
 
     def commit(self, excess: float, sat_dir: int) -> None:
