@@ -253,20 +253,19 @@ def test_bumpless_switch_to_a_memoryless_non_split_fopi() -> None:
     assert c.step(3.0, 1.0).u == 0.5 * 2.0 + 2.0 * 2.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="FopiDirectLaw.output applies the freeze only under 'conditional', not to a rate "
-    "or drive limit under back-calculation as its docstring and base.py state (reported)",
-)
 def test_non_split_fopi_freezes_under_a_rate_limit_with_back_calculation() -> None:
     """The rule of base.py: rate limiting and the drive's bit use the conditional rule under
     back-calculation too; the split form (IntegralLaw) does, so must the non-split one."""
     law = _direct(50, 0.0, 10.0)
     c = Controller(law, Limits(100.0, -100.0, rate_per_s=1.0), T)
-    first = c.step(10.0, 0.0).integral
-    for _ in range(5):
-        out = c.step(10.0, 0.0)
-    assert out.saturated and out.integral == first
+    outs = [c.step(10.0, 0.0).copy() for _ in range(6)]
+    assert all(o.saturated for o in outs)  # rate-limited from the first step
+    # frozen: after the first (limited) step F's input is 0, not Ki*e: a second operator fed
+    # [Ki*e, 0, 0, ...] gives the same I term (a fractional integrator's output still moves
+    # with its memory when its input is 0, so the I term is not constant)
+    ref = _direct(50, 0.0, 10.0).op
+    want = [ref.step(10.0 * 10.0)] + [ref.step(0.0) for _ in range(5)]
+    assert [o.integral for o in outs] == pytest.approx(want, rel=1e-12, abs=1e-15)
 
 
 def test_operators_take_the_memory_they_are_given_and_the_schema_defaults() -> None:

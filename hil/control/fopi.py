@@ -89,11 +89,9 @@ class FopiDirectLaw:
     def output(self, r: float, y: float) -> float:
         e = r - y
         v = self.ki * e
-        if (
-            self._method == "conditional"
-            and self._sat_prev != 0
-            and (v > 0) == (self._sat_prev > 0)
-        ):
+        # _sat_prev is set by conditional integration, and by a rate or drive limit under
+        # back-calculation (commit): both freeze what pushes further into the limit
+        if self._sat_prev != 0 and (v > 0) == (self._sat_prev > 0):
             v = 0.0
         self.integral = self.op.step(v + self._corr)
         return self.kp * e + self.integral
