@@ -150,8 +150,16 @@ def _run_realtime(cfg, should_stop=None):
             can.Bus(interface="virtual", channel=channel), can_filters=Protocol().filters(DAEMON_RX)
         )
         try:
+            # the end of the run without the stop ramp: these tests count cycles to n_end
+            # (the ramp is tests/test_supervisor_states.py's and tests/test_ctl_daemon.py's)
             loop = ControlLoop(
-                cfg, daemon, MonotonicClock(), sink=sink, should_stop=should_stop, armed=True
+                cfg,
+                daemon,
+                MonotonicClock(),
+                sink=sink,
+                should_stop=should_stop,
+                armed=True,
+                ramp_at_end=False,
             )
             res = loop.run()
             sent = daemon.stats["tx"]

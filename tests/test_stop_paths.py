@@ -16,6 +16,7 @@ wrapped as `hil run` wraps it (SIGINT/SIGTERM through the commands' Stopper, a l
 
 from __future__ import annotations
 
+import math
 import signal
 import uuid
 from typing import NamedTuple
@@ -191,8 +192,13 @@ def test_hil_sim_sends_mode_0_last_on_every_stop_path(case, monkeypatch):
     last_sync = decoded(emu.received, SYNC)[-1][1]["seq"]
     if outcome == "finished":
         assert last_sync == round(duration / cfg.timing.period_s) - 1
+    elif case == "should_stop":  # a signal stops through the setpoint ramp, then mode 0
+        sp = cfg.setpoint.steps[0][1]
+        ramp = math.ceil(sp / (cfg.operation.stop_ramp_rad_s2 * cfg.timing.period_s))
+        hold = round(cfg.operation.stop_hold_s / cfg.timing.period_s)
+        assert last_sync == AT - 1 + ramp + hold
     else:
-        assert last_sync == (AT - 1 if case in ("should_stop", "keyboard_interrupt") else AT)
+        assert last_sync == (AT - 1 if case == "keyboard_interrupt" else AT)
     assert_stopped_safely(emu, "fault" if outcome == "fault" else "stopped")
 
 

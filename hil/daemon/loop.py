@@ -125,7 +125,8 @@ class ControlLoop:
             bus, proto, on_event=self.event, on_frame=on_frame, boot_counter=boot_counter
         )
         self.bus = bus
-        self.jitter = JitterStats()
+        #: a daemon without traces keeps 10 s of timing samples (and histograms), not all
+        self.jitter = JitterStats(None if keep_traces else max(1, round(10.0 / self.period_s)))
         self._stats_every = max(1, round(1.0 / cfg.timing.period_s))
         self._heartbeat_ns = round(self.rig.heartbeat_period_s * 1e9)
         self._encoder_timeout_ns = round(cfg.timing.encoder_timeout_s * 1e9)
@@ -152,7 +153,7 @@ class ControlLoop:
     # ---- logging ------------------------------------------------------------------------
 
     def event(self, level: str, message: str) -> None:
-        self.result.events.append((level, message))
+        self.result.events.append((level, message))  # a bounded deque: the last ones
         t = time.time_ns()
         rec = schemas.event(level, message, name="hil.loop", time_ns=t)
         self._put(EVENTS, rec, self._log_time if self.lockstep else t)
@@ -337,7 +338,7 @@ class ControlLoop:
         behind = (self.clock.now_ns() - t0) // self.period_ns
         if behind <= n:
             return 0
-        skipped = min(behind, self.n_end) - n
+        skipped = behind - n
         self.jitter.overruns += 1
         self.jitter.skipped += skipped
         self.event("warning", f"overrun: {skipped} deadline(s) skipped at seq {n}")

@@ -171,6 +171,20 @@ def _change(loop: ControlLoop, desk: OperatorDesk, req, who: str) -> dict:
     return desk.submit(act)
 
 
+def _since_start(loop: ControlLoop) -> dict:
+    lat, cyc = loop.jitter.since_start()
+    n = loop.result.cycles
+    keys = ("median", "p99", "max")
+    return {
+        "lateness_us": {**_none_nan(dict(zip(keys, lat, strict=True))), "n": n},
+        "wake_to_command_us": {**_none_nan(dict(zip(keys, cyc, strict=True))), "n": n},
+    }
+
+
+def _none_nan(d: dict) -> dict:
+    return {k: (None if v != v else v) for k, v in d.items()}
+
+
 def status_of(loop: ControlLoop) -> dict:
     """The daemon's status (read on the socket thread: copies, never locks the loop)."""
     from hil.daemon.timing import percentiles_us
@@ -190,10 +204,7 @@ def status_of(loop: ControlLoop) -> dict:
         "cycles": res.cycles,
         "config_revision": loop.config_revision,
         "stats": {
-            "since_start": {
-                "lateness_us": percentiles_us(lat),
-                "wake_to_command_us": percentiles_us(cyc),
-            },
+            "since_start": _since_start(loop),
             "last_10s": {
                 "lateness_us": percentiles_us(lat[-last:]),
                 "wake_to_command_us": percentiles_us(cyc[-last:]),

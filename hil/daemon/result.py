@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from array import array
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 from hil.daemon.busload import BusLoad
+
+#: events a run keeps in memory (a days-long daemon must not grow)
+MAX_EVENTS_KEPT = 10_000
 
 
 @dataclass
@@ -25,7 +29,8 @@ class LoopResult:
     running_cycles: int = 0
     malformed: dict[str, int] = field(default_factory=dict)
     bus: dict[str, int] = field(default_factory=dict)
-    events: list[tuple[str, str]] = field(default_factory=list)
+    #: the last MAX_EVENTS_KEPT events (all of them are in the log)
+    events: deque[tuple[str, str]] = field(default_factory=lambda: deque(maxlen=MAX_EVENTS_KEPT))
     rig_boot_counter: int | None = None
     jitter: dict = field(default_factory=dict)
     wall_s: float = 0.0

@@ -173,16 +173,52 @@ def _pcts(values: array) -> tuple[float, float, float]:
     return float(med), float(p99), float(a.max())
 
 
+#: histogram bins of a bounded run's whole-run percentiles: 1 us wide, 0-100 ms, then overflow
+HIST_BIN_US = 1.0
+HIST_BINS = 100_000
+
+
+class _Histogram:
+    """Counts per 1 us bin: a days-long run's percentiles in constant memory (+-1 us)."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(HIST_BINS + 1, dtype=np.int64)
+        self.max = float("nan")
+        self.n = 0
+
+    def add(self, samples: array) -> None:
+        if not len(samples):
+            return
+        a = np.frombuffer(samples, dtype=np.float64)
+        idx = np.clip((a / HIST_BIN_US).astype(np.int64), 0, HIST_BINS)
+        self.counts += np.bincount(idx, minlength=HIST_BINS + 1)
+        mx = float(a.max())
+        self.max = mx if self.n == 0 else max(self.max, mx)
+        self.n += len(a)
+
+    def pcts(self) -> tuple[float, float, float]:
+        """(median, p99, max); a percentile is its bin's upper edge."""
+        if self.n == 0:
+            return (float("nan"),) * 3
+        cum = np.cumsum(self.counts)
+        med, p99 = (float(np.searchsorted(cum, q * self.n) + 1) * HIST_BIN_US for q in (0.5, 0.99))
+        return min(med, self.max), min(p99, self.max), self.max
+
+
 class JitterStats:
     """Per-cycle wake lateness and wake-to-COMMAND time, in 1 s windows and for the whole run.
 
     ``add`` is called once per cycle (two array appends); ``window()`` once per second
     computes the percentiles of the window for a /hil/stats record and starts a new one.
+    ``keep`` (a daemon that runs for days): only the last ``keep`` samples are kept, and the
+    whole run's percentiles come from a 1 us histogram (constant memory).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, keep: int | None = None) -> None:
         self.lateness_us = array("d")
         self.cycle_us = array("d")
+        self.keep = keep
+        self._hist = None if keep is None else (_Histogram(), _Histogram())
         self._w0 = 0
         self.overruns = 0
         self.skipped = 0
@@ -194,9 +230,13 @@ class JitterStats:
     def window(self) -> dict:
         """Statistics of the cycles since the last call."""
         i = self._w0
-        self._w0 = len(self.cycle_us)
         lat = self.lateness_us[i:]
         cyc = self.cycle_us[i:]
+        self._w0 = len(self.cycle_us)
+        if self._hist is not None:
+            self._hist[0].add(lat)
+            self._hist[1].add(cyc)
+            self._trim()
         lm, lp, lx = _pcts(lat)
         cm, cp, cx = _pcts(cyc)
         return {
@@ -209,10 +249,24 @@ class JitterStats:
             "cycle_max_us": cx,
         }
 
+    def _trim(self) -> None:
+        extra = len(self.cycle_us) - self.keep
+        if extra > self.keep:  # amortised: trim to keep once twice as many are held
+            del self.lateness_us[:extra]
+            del self.cycle_us[:extra]
+            self._w0 -= extra
+
+    def since_start(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(lateness, cycle) (median, p99, max) of the whole run (up to the last window)."""
+        if self._hist is None:
+            return _pcts(self.lateness_us), _pcts(self.cycle_us)
+        return self._hist[0].pcts(), self._hist[1].pcts()
+
     def summary(self) -> dict:
         """The whole run's percentiles (lateness and cycle time, us)."""
-        lm, lp, lx = _pcts(self.lateness_us)
-        cm, cp, cx = _pcts(self.cycle_us)
+        if self._hist is not None:
+            self.window()  # the last part into the histogram
+        (lm, lp, lx), (cm, cp, cx) = self.since_start()
         return {
             "lateness_us": {"median": lm, "p99": lp, "max": lx},
             "cycle_us": {"median": cm, "p99": cp, "max": cx},
