@@ -41,6 +41,7 @@ from hil.schema import REPR_LIMIT, ConfigError
 ROOT = Path(__file__).resolve().parent.parent
 STABLE = ROOT / "configs" / "ma_hori_stable.yaml"
 WAIT_S = 20.0  # a bound on waits for events, never a measurement
+NOBODY = 65534  # nobody / nogroup
 NO_ARGS = tuple(c for c in COMMANDS if c not in ("setpoint", "profile", "set", "reload"))
 
 
@@ -374,6 +375,7 @@ def test_at_most_8_connections_at_once(server: CtlServer) -> None:
 
 
 def test_close_with_an_idle_client_returns_and_removes_the_socket(server: CtlServer) -> None:
+    assert server.serving
     idle = Client(server.path)
     assert idle.ask({"cmd": "status"}) == {"ok": True}  # its thread is waiting for more
     half = Client(server.path)
@@ -381,6 +383,7 @@ def test_close_with_an_idle_client_returns_and_removes_the_socket(server: CtlSer
     done = threading.Event()
     threading.Thread(target=lambda: (server.close(), done.set()), daemon=True).start()
     assert done.wait(WAIT_S), "close() blocked on an idle client"
+    assert not server.serving and server.connections == 0
     assert idle.at_eof() and half.at_eof()
     assert not server.path.exists()
     server.close()  # idempotent
@@ -407,11 +410,15 @@ def test_the_socket_is_0600_in_a_new_0700_folder(server: CtlServer) -> None:
 
 
 def test_with_a_group_the_socket_is_0660_and_that_group_s(tmp_path: Path) -> None:
-    group = grp.getgrgid(os.getegid()).gr_name  # one this user may chgrp to, root or not
+    # a group the file would not have anyway (root may chgrp to any; a user to its own)
+    others = [g for g in os.getgroups() if g != os.getegid()]
+    gid = NOBODY if os.geteuid() == 0 else (others or [os.getegid()])[0]
+    group = grp.getgrgid(gid).gr_name
     with CtlServer(tmp_path / "g" / "c.sock", lambda r: {"ok": True}, group=group) as srv:
         st = os.stat(srv.path)
-        assert stat.S_IMODE(st.st_mode) == 0o660 and st.st_gid == os.getegid()
-        assert stat.S_IMODE(os.stat(srv.path.parent).st_mode) == 0o750
+        assert stat.S_IMODE(st.st_mode) == 0o660 and st.st_gid == gid
+        folder = os.stat(srv.path.parent)
+        assert stat.S_IMODE(folder.st_mode) == 0o750 and folder.st_gid == gid
 
 
 def test_a_group_that_does_not_exist_is_an_error_at_start(tmp_path: Path) -> None:
@@ -504,8 +511,6 @@ def test_the_default_socket_path_order(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 # --- the peer rule (another uid, for real) --------------------------------------------------
-
-NOBODY = 65534
 
 
 @pytest.fixture

@@ -523,6 +523,11 @@ class CtlServer:
         self.close()
 
     @property
+    def serving(self) -> bool:
+        """Whether the accept thread runs (from start() until close())."""
+        return self._accept_thread is not None and self._accept_thread.is_alive()
+
+    @property
     def connections(self) -> int:
         with self._lock:
             return len(self._conns)
