@@ -764,6 +764,7 @@ def test_hil_ctl_usage_errors_exit_2(tmp_path: Path) -> None:
         ("--socket", sock, "--timeout", "nan", "status"),
         ("--instance", "../up", "status"),
         ("--socket", sock, "bogus"),
+        ("--socket", "/tmp/" + "x" * 200 + ".sock", "status"),
         ("--socket", sock),
     ):
         r = _hil_ctl(*args)

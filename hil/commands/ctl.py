@@ -182,15 +182,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def socket_path(args: argparse.Namespace) -> Path:
-    from hil.daemon.ctl import default_socket_path
+    """--socket, or the default for --instance (one rule with the daemon: default_socket_path)."""
+    from hil.daemon.ctl import check_path_length, default_socket_path
 
     if args.socket is not None and args.instance is not None:
         raise ConfigError("--socket", args.socket, "give --socket or --instance, not both")
-    if args.socket is not None:
-        if not args.socket:
-            raise ConfigError("--socket", args.socket, "must be a path")
-        return Path(args.socket)
-    return default_socket_path(args.instance)
+    if args.socket is not None and not args.socket:
+        raise ConfigError("--socket", args.socket, "must be a path")
+    path = Path(args.socket) if args.socket is not None else default_socket_path(args.instance)
+    check_path_length(path)
+    return path
 
 
 def checked_timeout(timeout_s: float) -> float:
