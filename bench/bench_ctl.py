@@ -2,9 +2,9 @@
 
 1. A `status` round trip over a real Unix socket (client write, server thread, handler,
    reply) against calling the handler directly: what the socket and JSON add.
-2. Validating requests on the connection thread: a 64-entry `set`, a 10 000-step `profile`
-   and a `reload` of the shipped stable config, against a `status` line. These run while
-   holding the GIL; the loop-timing benchmark (ctl polled at 20 Hz against none) is the
+2. Validating requests on the connection thread: a 64-entry `set` and a 10 000-step
+   `profile`, against a `status` line (a `reload`'s text is loaded by the handler). These
+   run while holding the GIL; the loop-timing benchmark (ctl polled at 20 Hz against none) is the
    daemon's, once the server is wired in.
 """
 
@@ -18,7 +18,6 @@ from pathlib import Path
 from bench.harness import compare, compare_runs, report
 from hil.daemon.ctl import CtlServer, parse_request
 
-ROOT = Path(__file__).resolve().parent.parent
 STATUS = {"ok": True, "state": "running", "cause": None, "cycles": 123456, "stats": {}}
 
 
@@ -35,8 +34,6 @@ def main() -> None:
     set_line = _line({"cmd": "set", "values": {f"controller.k{i}": 0.5 for i in range(64)}})
     steps = [[i * 0.01, (i % 7) * 10.0] for i in range(10_000)]
     profile_line = _line({"cmd": "profile", "setpoint": {"steps": steps}})
-    text = (ROOT / "configs" / "ma_hori_stable.yaml").read_text()
-    reload_line = _line({"cmd": "reload", "config": text, "source": "ma_hori_stable.yaml"})
     comparisons = []
     with (
         tempfile.TemporaryDirectory(prefix="ctlbench", dir="/tmp") as folder,
@@ -58,7 +55,7 @@ def main() -> None:
                 lambda: _handler(None),
                 calls_per_round=500,
                 rounds=6,
-            )  # fmt: skip
+            )
         )
         reader.close()
         sock.close()
@@ -71,7 +68,7 @@ def main() -> None:
             status,
             calls_per_round=200,
             rounds=5,
-        )  # fmt: skip
+        )
     )
     comparisons.append(
         compare_runs(
@@ -80,16 +77,7 @@ def main() -> None:
             "parse status",
             status,
             rounds=5,
-        )  # fmt: skip
-    )
-    comparisons.append(
-        compare_runs(
-            "parse reload (stable config)",
-            lambda: parse_request(reload_line),
-            "parse status",
-            status,
-            rounds=5,
-        )  # fmt: skip
+        )
     )
     report("ctl", comparisons)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.config import MAX_FILE_BYTES, config_to_dict, load_config
+from hil.config import MAX_FILE_BYTES
 from hil.daemon.ctl import (
     COMMANDS,
     MAX_CONNECTIONS,
@@ -203,8 +203,9 @@ def test_profile_is_validated_as_the_config_s_setpoint_section() -> None:
         json.dumps({"cmd": "profile", "setpoint": {"steps": steps, "ramp_rate_per_s": 40}}).encode()
     )
     assert cmd == "profile"
-    assert args["setpoint"].steps == tuple(tuple(map(float, s)) for s in steps)
-    assert args["setpoint"].ramp_rate_per_s == 40
+    assert args["setpoint"]["steps"] == [[float(t), float(v)] for t, v in steps]
+    assert args["setpoint"]["ramp_rate_per_s"] == 40
+    assert args["setpoint"]["offset_pct"] == 0.0  # the section's default, filled in
     assert _error({"cmd": "profile", "setpoint": [1, 2]}).key_path == "setpoint"
     assert _error({"cmd": "profile", "setpoint": None}).key_path == "setpoint"
     exc = _error({"cmd": "profile", "setpoint": {"steps": [[1, 5]]}})
@@ -234,22 +235,21 @@ def test_set_takes_1_to_64_dotted_keys_with_scalar_values() -> None:
     assert exc.key_path == "values.controller.kp" and "scalar" in str(exc)
 
 
-def test_reload_parses_the_text_as_the_config_loader_does() -> None:
+def test_reload_checks_the_text_s_shape_and_hands_it_on() -> None:
     text = STABLE.read_text()
-    cmd, args = parse_request(
-        json.dumps({"cmd": "reload", "config": text, "source": "stable.yaml"}).encode()
+    request = {"cmd": "reload", "config": text, "source": "stable.yaml"}
+    assert parse_request(json.dumps(request).encode()) == (
+        "reload",
+        {"config": text, "source": "stable.yaml"},
     )
-    assert cmd == "reload" and args["text"] == text and args["source"] == "stable.yaml"
-    assert config_to_dict(args["config"]) == config_to_dict(load_config(STABLE))
-    exc = _error({"cmd": "reload", "config": "timing: {perod_s: 0.001}", "source": "mine.yaml"})
-    assert str(exc).startswith("mine.yaml: timing.perod_s") and "did you mean 'period_s'" in str(
-        exc
-    )
-    exc = _error({"cmd": "reload", "config": "a: [", "source": "mine.yaml"})
-    assert str(exc).startswith("mine.yaml: ") and "not valid YAML" in str(exc)
+    assert parse_request(b'{"cmd": "reload", "config": ""}')[1]["source"] == "<ctl reload>"
     assert _error({"cmd": "reload", "config": 5}).key_path == "config"
-    assert _error({"cmd": "reload", "config": "x" * (MAX_FILE_BYTES + 1)}).key_path == "config"
+    at_limit = "#" * MAX_FILE_BYTES
+    assert parse_request(json.dumps({"cmd": "reload", "config": at_limit}).encode())
+    assert _error({"cmd": "reload", "config": at_limit + "#"}).key_path == "config"
+    assert _error({"cmd": "reload", "config": "é" * (MAX_FILE_BYTES // 2 + 1)}).key_path == "config"
     assert _error({"cmd": "reload", "config": "", "source": "a\nb"}).key_path == "source"
+    assert _error({"cmd": "reload", "config": "", "source": ""}).key_path == "source"
     assert _error({"cmd": "reload", "source": "a.yaml"}).key_path == "config"
 
 
@@ -717,7 +717,8 @@ def test_hil_ctl_profile_reads_the_file_and_sends_its_content(
     for file, steps in ((whole, ((0.0, 10.0), (0.5, 20.0))), (bare, ((0.0, -5.0),))):
         r = _hil_ctl("--socket", str(server.path), "profile", str(file))
         assert r.returncode == 0, r.stderr
-        assert recorder.requests[-1].args["setpoint"].steps == steps
+        sent = recorder.requests[-1].args["setpoint"]
+        assert tuple(map(tuple, sent["steps"])) == steps
     seen = len(recorder.requests)
     bad = tmp_path / "bad.yaml"
     bad.write_text("setpoint:\n  steps: [[1, 5]]\n")
@@ -738,8 +739,7 @@ def test_hil_ctl_reload_sends_the_file_s_text(
     r = _hil_ctl("--socket", str(server.path), "reload", str(STABLE))
     assert r.returncode == 0, r.stderr
     args = recorder.requests[-1].args
-    assert args["text"] == STABLE.read_text() and args["source"] == str(STABLE)
-    assert config_to_dict(args["config"]) == config_to_dict(load_config(STABLE))
+    assert args == {"config": STABLE.read_text(), "source": str(STABLE)}
     typo = tmp_path / "typo.yaml"
     typo.write_text("timing: {perod_s: 0.001}\n")
     r = _hil_ctl("--socket", str(server.path), "reload", str(typo))

@@ -172,13 +172,13 @@ def _setpoint_args(args: dict) -> dict:
 
 def _profile_args(args: dict) -> dict:
     from hil.config import SetpointConfig
-    from hil.schema import from_mapping
+    from hil.schema import from_mapping, to_plain
 
     _check_keys(args, ("setpoint",))
     mapping = args["setpoint"]
     if not isinstance(mapping, dict):
         raise ConfigError("setpoint", mapping, "must be a mapping, as the config's setpoint:")
-    return {"setpoint": from_mapping(SetpointConfig, mapping, "setpoint")}
+    return {"setpoint": to_plain(from_mapping(SetpointConfig, mapping, "setpoint"))}
 
 
 def _scalar(key: str, value: Any) -> Any:
@@ -209,7 +209,8 @@ def _set_args(args: dict) -> dict:
 
 
 def _reload_args(args: dict) -> dict:
-    from hil.config import MAX_FILE_BYTES, load_yaml, parse_config
+    """The text's shape only: the handler loads it as a config (one parse, naming source)."""
+    from hil.config import MAX_FILE_BYTES
 
     _check_keys(args, ("config",), ("source",))
     source = convert(str, args.get("source", "<ctl reload>"), "source")
@@ -220,11 +221,7 @@ def _reload_args(args: dict) -> dict:
         raise ConfigError("config", text, "must be the config file's text (a string)")
     if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
         raise ConfigError("config", "<text>", f"is larger than {MAX_FILE_BYTES >> 20} MiB")
-    try:
-        data = load_yaml(text)
-    except ConfigError as exc:
-        raise exc.with_file(source) from None
-    return {"config": parse_config(data, source), "text": text, "source": source}
+    return {"config": text, "source": source}
 
 
 _VALIDATORS: dict[str, Callable[[dict], dict]] = {
@@ -239,8 +236,9 @@ _VALIDATORS: dict[str, Callable[[dict], dict]] = {
 def parse_request(line: bytes) -> tuple[str, dict]:
     """``(command, args)`` of one request line, or a ConfigError naming the key, the value
     and what is allowed. The args handed on: ``setpoint``: ``{"value": float}`` (rad/s);
-    ``profile``: ``{"setpoint": SetpointConfig}``; ``set``: ``{"values": {key: scalar}}``;
-    ``reload``: ``{"config": ExperimentConfig, "text": str, "source": str}``; others ``{}``."""
+    ``profile``: ``{"setpoint": mapping}``, valid as the config's setpoint section (plain
+    data, normalised); ``set``: ``{"values": {key: scalar}}``; ``reload``: ``{"config": YAML
+    text of at most 1 MiB, "source": name}``, the text for the handler to load; others ``{}``."""
     data = _decode(line)
     if not isinstance(data, dict):
         raise ConfigError("<request>", data, 'must be a JSON object {"cmd": ..., ...}')
