@@ -675,6 +675,7 @@ def test_hil_ctl_set_sends_yaml_scalars_and_bad_pairs_exit_2(
     r = _hil_ctl(
         "--socket", str(server.path), "set", "controller.kp=0.6", "limits.anti_windup.type=clamping",
         "setpoint.ramp_rate_per_s=null", "controller.memory=20", "logging.frames=false",
+        "limits.output_max=1e2", "controller.ki=-2.5E-1", "controller.name=1e2x",
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert r.stdout.splitlines()[0] == "set: ok"
@@ -685,6 +686,9 @@ def test_hil_ctl_set_sends_yaml_scalars_and_bad_pairs_exit_2(
             "setpoint.ramp_rate_per_s": None,
             "controller.memory": 20,
             "logging.frames": False,
+            "limits.output_max": 100.0,  # YAML 1.1 alone would send the text "1e2"
+            "controller.ki": -0.25,
+            "controller.name": "1e2x",
         }
     }
     seen = len(recorder.requests)

@@ -53,6 +53,8 @@ MAX_TIMEOUT_S = 3600.0
 #: status first shows these keys, in this order
 FIRST_KEYS = ("state", "cause")
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
+#: a number with an exponent and no dot, which YAML 1.1 (PyYAML) reads as a string
+_EXPONENT_FLOAT = r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+"
 
 
 class NoDaemon(Exception):
@@ -219,6 +221,8 @@ def parse_pairs(pairs: list[str]) -> dict[str, Any]:
         if not text.strip():
             raise ConfigError("KEY=VALUE", pair, "needs a value after '=' (null for none)")
         value = load_yaml(text)
+        if isinstance(value, str) and re.fullmatch(_EXPONENT_FLOAT, text.strip()):
+            value = float(text)  # YAML 1.1 reads 1e9 as text; on a command line it is a number
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(key, text, "must be finite (not .nan or .inf)")
         if value is not None and not isinstance(value, bool | int | float | str):
