@@ -21,6 +21,8 @@ from hil.commands.common import (
     summary,
 )
 from hil.config import load_config
+from hil.daemon.bootcount import check_instance
+from hil.daemon.rig_lock import RigLock
 from hil.schema import ConfigError
 
 HELP = "run the control daemon against a rig on a CAN bus (rig PC / vcan)"
@@ -71,24 +73,29 @@ def run(args: argparse.Namespace) -> int:
     bitrate = getattr(args, "bitrate", None) or cfg.bus.bitrate
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     checked_bus_load(cfg, proto, bitrate)
+    instance = check_instance(args.instance or "hil")
     try:  # the bus first: a bus that cannot be opened leaves no log behind
         raw_bus = open_bus_from(cfg.bus, args)
     except BusOpenError as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
-    try:
+    try:  # one daemon per rig (bus and node), then the log
+        lock = RigLock(_lock_key(raw_bus, cfg)).acquire()
         sink = open_log(args, cfg, min(duration, 3600.0), "hil run")
     except BaseException:
         raw_bus.shutdown()
         raise
     progress = Progress(f"hil run {Path(args.config).name}", args.quiet or args.json)
     try:
-        result = _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock)
+        result = _run_loop(
+            args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock, instance
+        )
     finally:
         progress.done()
         res = sink.close()
         log = res if res.path is not None else None
         raw_bus.shutdown()
+        lock.release()
     s = summary(
         cfg, result, config_path=str(args.config), log=log, wall_s=time.perf_counter() - wall0
     )
@@ -96,12 +103,23 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result.state in ("finished", "stopped") and (log is None or log.complete) else 1
 
 
-def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock):
+def _lock_key(raw_bus, cfg) -> str:
+    """The rig's lock key: the bus in effect (python-can's resolved interface and channel)."""
+    from hil.daemon.rig_lock import rig_lock_key
+
+    interface = type(raw_bus).__module__.rsplit(".", 1)[-1]
+    channel = getattr(raw_bus, "channel", None) or raw_bus.channel_info
+    return rig_lock_key(interface, str(channel), cfg.bus.node_id, cfg.bus.id_base)
+
+
+def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock, instance):
     """The loop over the opened bus until it ends; a lost bus is an ``error`` result."""
     from drivers.bus import BusLost, RigBus
     from drivers.protocol import DAEMON_RX
+    from hil.daemon.bootcount import next_boot_counter
     from hil.daemon.loop import ControlLoop
     from hil.daemon.operator import OperatorDesk
+    from hil.daemon.sdnotify import Notifier
     from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
     from hil.mcapio import CONFIG, config_record
 
@@ -111,6 +129,7 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
         can_filters=proto.filters(DAEMON_RX),
         receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
     )
+    boot, boot_warning = next_boot_counter(instance)
     spin_ns = round(cfg.timing.realtime.spin_us * 1e3)
     clock = SimulatedClock() if args.lockstep else MonotonicClock(spin_ns)
     with Stopper() as stop:
@@ -128,7 +147,12 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
             dry_run=args.dry_run,
             desk=None if sock is None else OperatorDesk(),
             keep_traces=sock is None,
+            boot_counter=boot,
+            notifier=Notifier(),
         )
+        loop.event("info", f"daemon boot counter {boot} (instance {instance})")
+        if boot_warning:
+            loop.event("warning", boot_warning)
         if not args.lockstep:
             rep = apply_realtime(cfg.timing.realtime)
             for what in rep.applied:

@@ -89,6 +89,7 @@ class ControlLoop:
         keep_traces: bool = True,
         boot_counter: int = 0,
         ramp_at_end: bool = True,
+        notifier=None,
     ):
         self.cfg = cfg
         self.clock = clock
@@ -115,6 +116,9 @@ class ControlLoop:
         #: the end of the run stops through the setpoint ramp (False: mode 0 at once, as a
         #: lockstep simulation ends: nothing physical coasts)
         self.ramp_at_end = ramp_at_end
+        #: systemd's sd_notify (hil.daemon.sdnotify.Notifier): READY, STATUS, the watchdog
+        self.notifier = notifier if notifier is not None and notifier.enabled else None
+        self._last_state = State.INIT
         proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
         self.load = checked_bus_load(cfg, proto, bitrate)
         self.result = LoopResult(bus_load=self.load)
@@ -325,6 +329,8 @@ class ControlLoop:
 
     def _begin_end(self, state: str, reason: str, n: int) -> None:
         self.result.state, self.result.reason = state, reason
+        if self.notifier is not None:
+            self.notifier.stopping(f"stopping: {reason or 'end of run'}")
         self._events(self._act("stop", reason or "end of run"))
         self._stop_by_n = n + self.supervisor.stop_cycles_bound()
 
@@ -376,6 +382,10 @@ class ControlLoop:
         t_cmd = clock.now_ns()
         c1 = perf()
         self._heartbeat(t_cmd)
+        if step.state is not self._last_state:
+            self._state_changed(step.state)
+        if self.notifier is not None:
+            self.notifier.watchdog(time.monotonic())  # fed by the loop's progress only
         cycle_us = (c1 - c0) * 1e-3
         lateness_us = (wake - deadline) * 1e-3
         self.jitter.add(lateness_us, cycle_us)
@@ -393,6 +403,20 @@ class ControlLoop:
             self._sp_origin = n
             self.setpoint.restart()
         return self.setpoint.step((n - self._sp_origin) * self.period_s)
+
+    def _state_changed(self, state: State) -> None:
+        self._last_state = state
+        note = self.notifier
+        if note is None:
+            return
+        line = f"{state}" + (f": {self.supervisor.fault_reason}" if state is State.FAULT else "")
+        if state is State.READY:
+            note.ready(line)
+        else:
+            note.status(line)
+        err = note.take_error()
+        if err:
+            self.event("warning", f"sd_notify: {err}")
 
     def _rig_reports(self) -> None:
         """The rig's heartbeats and EMCYs since the last cycle, to the supervisor."""

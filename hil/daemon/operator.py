@@ -51,7 +51,10 @@ class OperatorDesk:
         return bool(self._queue) or bool(self._notes)
 
     def note(self, level: str, message: str) -> None:
-        """An event from the socket thread; the loop logs it at its next cycle boundary."""
+        """An event from the socket thread; the loop logs it at its next cycle boundary.
+        An accepted ``status`` (a query, polled by ``watch``) is not an event."""
+        if message.startswith("ctl status ") and message.endswith(": accepted"):
+            return
         self._notes.append((level, message))
 
     def submit(self, act: Act, timeout_s: float = REPLY_TIMEOUT_S) -> dict:
