@@ -134,3 +134,34 @@ def _check_log(path: Path) -> None:
     events = [e["message"] for e in by["/hil/events"]]
     assert any(m.startswith("ctl arm from uid") and "accepted" in m for m in events), events
     assert any(m.startswith("ctl set from uid") and "refused" in m for m in events), events
+
+
+def test_sd_notify_ready_status_and_watchdog_reach_a_notify_socket(tmp_path):
+    """`hil sim --wall-clock` under systemd's protocol: a real datagram socket as
+    NOTIFY_SOCKET; READY=1 comes once the state is ready, STATUS= lines follow the states,
+    WATCHDOG=1 arrives while the loop runs (WATCHDOG_USEC 0.4 s: a ping at least every 0.2 s)."""
+    import os
+    import socket
+
+    addr = str(tmp_path / "notify")
+    rx = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    rx.bind(addr)
+    rx.settimeout(30.0)
+    sock = tmp_path / "ctl.sock"
+    env = {**os.environ, "NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "400000"}
+    cmd = [sys.executable, "-m", "hil", "sim", str(_config(tmp_path)), "--wall-clock", "--arm"]
+    cmd += ["--ctl-socket", str(sock), "--duration", "3", "--no-log", "--json", "-q"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    got: list[str] = []
+    try:
+        while not any(m.startswith("STOPPING=1") for m in got):
+            got += rx.recv(4096).decode().splitlines()
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        rx.close()
+    assert proc.returncode == 0
+    ready = got.index("READY=1")  # armed from the start: ready and running in one cycle
+    assert got[ready + 1] == "STATUS=running", got[: ready + 3]
+    assert got.count("WATCHDOG=1") >= 5  # ~2 s of running at one ping per 0.2 s at least

@@ -89,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
                 serve=(lambda loop: control_socket(loop, sock, cfg.operation.ctl_group))
                 if sock
                 else None,
+                notifier=_notifier() if args.wall_clock else None,
             )
     finally:
         progress.done()
@@ -105,3 +106,10 @@ def run(args: argparse.Namespace) -> int:
     )
     emit_summary(s, "sim", as_json=args.json)
     return 0 if sim.result.state in ("finished", "stopped") and (log is None or log.complete) else 1
+
+
+def _notifier():
+    """systemd's sd_notify for a wall-clock sim (a practice daemon behaves as `hil run`)."""
+    from hil.daemon.sdnotify import Notifier
+
+    return Notifier()

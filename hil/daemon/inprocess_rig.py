@@ -142,6 +142,7 @@ def run_sim(
     armed: bool = True,
     dry_run: bool = False,
     serve: Callable[[ControlLoop], contextlib.AbstractContextManager] | None = None,
+    notifier=None,
 ) -> SimRun:
     """One run of ``cfg`` in this process, lockstep or (``wall_clock``) paced at the real
     period; ``serve(loop)`` is entered around the run (the control socket). The caller owns
@@ -177,6 +178,7 @@ def run_sim(
             ramp_at_end=wall_clock,  # lockstep ends at its duration, as the papers' runs do
             desk=OperatorDesk() if serve is not None else None,
             keep_traces=serve is None,
+            notifier=notifier,
         )
         with serve(loop) if serve is not None else contextlib.nullcontext():
             result = loop.run()

@@ -119,6 +119,7 @@ class ControlLoop:
         #: systemd's sd_notify (hil.daemon.sdnotify.Notifier): READY, STATUS, the watchdog
         self.notifier = notifier if notifier is not None and notifier.enabled else None
         self._last_state = State.INIT
+        self._ready_sent = False
         proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
         self.load = checked_bus_load(cfg, proto, bitrate)
         self.result = LoopResult(bus_load=self.load)
@@ -410,7 +411,8 @@ class ControlLoop:
         if note is None:
             return
         line = f"{state}" + (f": {self.supervisor.fault_reason}" if state is State.FAULT else "")
-        if state is State.READY:
+        if not self._ready_sent and state not in (State.INIT, State.FAULT):
+            self._ready_sent = True  # ready or beyond (armed from the start passes through)
             note.ready(line)
         else:
             note.status(line)
