@@ -130,15 +130,17 @@ def test_lockstep_run_against_hil_emulate_and_a_second_run_resets_the_latch(
         rc, out, err = finish(hil_run(cfg, "--lockstep", "--duration", "0.3"))
         assert rc == 0, err
         s = json.loads(out)
-        assert s["state"] == "finished" and s["cycles"] == 300, s
+        # 300 cycles, then the stop ramp from 50 rad/s at 500 rad/s^2 (100) held 0.05 s (50)
+        assert s["state"] == "finished" and s["cycles"] == 450, s
         assert s["encoder_missing"] == 0 and s["log_complete"]
         by = LogReader(s["log"]).by_topic()
         cyc = by["/hil/cycle"]
-        assert [c["seq"] for c in cyc] == list(range(300))
-        assert cyc[-1]["speed_rad_s"] > 30  # the 50 rad/s step is under way on the rig
-        assert all(c["state"] == "running" for c in cyc)
+        assert [c["seq"] for c in cyc] == list(range(450))
+        assert cyc[299]["speed_rad_s"] > 30  # the 50 rad/s step is under way on the rig
+        assert all(c["state"] == "running" for c in cyc[:300])
+        assert all(c["state"] == "stopping" for c in cyc[300:-1]) and cyc[-1]["state"] == "stopped"
         cmds = _commands(by)
-        assert cmds[-1]["data"][6] == 0 and len(cmds) == 301
+        assert cmds[-1]["data"][6] == 0 and len(cmds) == 451
         assert len(by["/can/rx"]) >= 300 and by["/hil/config"] and by["/hil/stats"]
         # the first run is gone: the rig's command watchdog trips and latches (its
         # heartbeat says fault until a reset edge)
@@ -150,8 +152,8 @@ def test_lockstep_run_against_hil_emulate_and_a_second_run_resets_the_latch(
         s2 = json.loads(out)
         assert s2["state"] == "finished", s2
         events = [r["message"] for r in LogReader(s2["log"]).records("/hil/events")]
-        assert any("starting -> resetting" in m for m in events), events
-        assert any("resetting -> running" in m for m in events), events
+        assert any("ready -> armed: armed by start; rig fault latched" in m for m in events)
+        assert any("armed -> running: rig fault cleared" in m for m in events), events
         assert s2["steps"], "the second run controlled after the reset"
     finally:
         stop(emu)
@@ -207,6 +209,96 @@ def test_realtime_run_10ms_sigterm_stops_with_mode_0_and_a_readable_log(
             if c["encoder_missing"]:
                 assert c["count"] == prev["count"]
         assert by["/hil/stats"]
+    finally:
+        if run is not None:
+            stop(run)
+        stop(emu)
+        watcher.close()
+
+
+def _ctl(sock: Path, **req) -> dict:
+    from hil.commands.ctl import CtlClient
+
+    with CtlClient(sock, timeout_s=60.0) as c:
+        return c.request(req)
+
+
+def _wait_state(sock: Path, want: str, timeout: float = START_TIMEOUT_S) -> dict:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        st = _ctl(sock, cmd="status")
+        if st["state"] == want:
+            return st
+        time.sleep(0.1)
+    raise AssertionError(f"state {want} not reached within {timeout} s (last: {st})")
+
+
+def test_operated_daemon_on_vcan_survives_a_dead_rig(vcan_channel, tmp_path) -> None:
+    """`hil run` with its control socket against `hil emulate`: ready (not armed by
+    starting) -> arm -> a setpoint -> stop (the rig sees enabled COMMANDs through the ramp,
+    then mode 0) -> arm -> the emulator killed: FAULT, mode 0 on the bus, and the daemon
+    still answers `status`; `shutdown` ends it with status 0 and a complete log."""
+    cfg = write_config(
+        tmp_path,
+        vcan_channel,
+        "operated",
+        5.0,
+        period_s=0.01,
+        encoder_timeout_s=0.008,
+        max_missed_cycles=200,
+    )
+    data = yaml.safe_load(cfg.read_text())
+    data["operation"] = {"rig_heartbeat_timeout_s": 2.0, "stop_ramp_rad_s2": 200.0}
+    cfg.write_text(yaml.safe_dump(data))
+    sock = tmp_path / "ctl.sock"
+    watcher = Watcher(vcan_channel, HEARTBEAT)
+    emu = start_emulator(cfg, tmp_path, "--lockstep")
+    cmd = [sys.executable, "-m", "hil", "run", str(cfg), "--json", "-q", "--ctl-socket", str(sock)]
+    run = None
+    try:
+        watcher.wait(HEARTBEAT)
+        watcher.close()
+        run = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            preexec_fn=_default_stop_signals,
+        )
+        end = time.monotonic() + START_TIMEOUT_S
+        while not sock.exists() and time.monotonic() < end and run.poll() is None:
+            time.sleep(0.1)
+        _wait_state(sock, "ready")
+        assert _ctl(sock, cmd="arm")["ok"]
+        _wait_state(sock, "running")
+        assert _ctl(sock, cmd="setpoint", value=20.0)["ok"]
+        watcher = Watcher(vcan_channel, COMMAND)
+        assert _ctl(sock, cmd="stop")["ok"]
+        enabled_after_stop = 0
+        while True:  # the ramp's COMMANDs reach the rig enabled, then mode 0
+            v = watcher.wait(COMMAND, timeout=120)
+            if int(v["mode"]) == 0:
+                break
+            enabled_after_stop += int(v["enable"])
+        watcher.close()
+        assert enabled_after_stop > 5
+        _wait_state(sock, "stopped")
+        assert _ctl(sock, cmd="arm")["ok"]
+        _wait_state(sock, "running")
+        emu.kill()
+        emu.wait()
+        st = _wait_state(sock, "fault", timeout=120)
+        assert "HEARTBEAT" in st["cause"] or "ENCODER" in st["cause"], st
+        watcher = Watcher(vcan_channel, COMMAND)
+        assert int(watcher.wait(COMMAND, timeout=60)["mode"]) == 0  # zeros, and still sending
+        watcher.close()
+        assert _ctl(sock, cmd="status")["state"] == "fault"  # alive, answering
+        assert _ctl(sock, cmd="shutdown")["ok"]
+        rc, out, err = finish(run)
+        assert rc == 0, err
+        s = json.loads(out)
+        assert s["log_complete"], s
     finally:
         if run is not None:
             stop(run)
