@@ -267,6 +267,8 @@ class Supervisor:
             self._begin_stop(who, then=State.STOPPED)
         elif state in (State.INIT, State.READY, State.ARMED):
             self._enter(State.STOPPED, f"stop by {who}", self._pending)
+        else:
+            return f"nothing to stop in state {state}"
         return f"stopping ({self.state})"
 
     def estop(self, who: str = "operator") -> str:
