@@ -328,10 +328,16 @@ def resolve_group(group: str | None) -> tuple[str, int] | None:
 # --- the socket file ----------------------------------------------------------------------
 
 
+#: the service's RuntimeDirectory (deploy/hil@.service: RuntimeDirectory=hil)
+SERVICE_RUNTIME_DIR = Path("/run/hil")
+
+
 def default_socket_path(instance: str | None = None) -> Path:
     """``$HIL_CTL_SOCKET``, else ``$RUNTIME_DIRECTORY/<name>.sock`` (systemd's
-    RuntimeDirectory, the first if several), else ``$XDG_RUNTIME_DIR/hil/<name>.sock``,
-    else ``/tmp/hil-<uid>/<name>.sock``; ``<name>`` is the instance, or ``hil``."""
+    RuntimeDirectory, the first if several), else for an instance the service's
+    ``/run/hil/<name>.sock`` when it exists (an operator's shell has no RUNTIME_DIRECTORY),
+    else ``$XDG_RUNTIME_DIR/hil/<name>.sock``, else ``/tmp/hil-<uid>/<name>.sock``;
+    ``<name>`` is the instance, or ``hil``."""
     from hil.config import NAME_PATTERN
 
     if instance is not None and not re.fullmatch(NAME_PATTERN, instance):
@@ -347,6 +353,9 @@ def default_socket_path(instance: str | None = None) -> Path:
     runtime = os.environ.get("RUNTIME_DIRECTORY", "").split(":")[0]
     if os.path.isabs(runtime):
         return Path(runtime) / name
+    service = SERVICE_RUNTIME_DIR / name  # the systemd unit's, seen from an operator's shell
+    if instance is not None and service.exists():
+        return service
     xdg = os.environ.get("XDG_RUNTIME_DIR", "")
     if os.path.isabs(xdg):
         return Path(xdg) / "hil" / name
