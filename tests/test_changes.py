@@ -87,7 +87,8 @@ def test_reload_refuses_a_change_to_what_the_run_was_built_on(cfg, key):
     d = config_to_dict(cfg)
     section, leaf = key.split(".")
     old = d[section][leaf]
-    d[section][leaf] = old - 1 if isinstance(old, int) else old / 2
+    d[section][leaf] = {"bus.node_id": 2, "encoder.counter_bits": 24}.get(key, old * 2)
+    assert d[section][leaf] != old
     with pytest.raises(ConfigError) as exc:
         apply_reload(cfg, yaml.safe_dump(d), "new.yaml")
     assert exc.value.key_path == key and "restart" in str(exc.value)
