@@ -34,6 +34,9 @@ def _config(tmp_path: Path) -> Path:
     # 200 Hz and a generous miss limit: a loaded CI machine must not FAULT on overruns here
     d["timing"].update(period_s=PERIOD, encoder_timeout_s=0.004, max_missed_cycles=1000)
     d["operation"].update(stop_ramp_rad_s2=RAMP, stop_hold_s=0.02)
+    # nor may the rig's own watchdogs trip on a stall of a loaded machine (they read the wall
+    # clock in a wall-clock sim): a trip is an EMCY, a FAULT (tests/test_supervisor_states.py)
+    d["rig"].update(watchdog_s=5.0, sync_timeout_s=5.0)
     d["limits"].update(speed_max_rad_s=200.0)
     d["setpoint"]["steps"] = [[0.0, 40.0]]
     path = tmp_path / "op.yaml"
@@ -107,6 +110,11 @@ def _sequence(c: CtlClient) -> None:
     _wait("ready after reset", lambda: _state(c) == "ready")
     assert c.request({"cmd": "arm"})["ok"]
     _wait("running again", lambda: _state(c) == "running")
+    prof = c.request({"cmd": "profile", "setpoint": {"steps": [[0.0, 30.0], [0.2, 35.0]]}})
+    assert prof["ok"], prof
+    _wait("the profile's 35", lambda: c.request({"cmd": "status"})["setpoint_rad_s"] == 35.0)
+    too_fast = c.request({"cmd": "profile", "setpoint": {"steps": [[0.0, 30.0], [0.2, 350.0]]}})
+    assert not too_fast["ok"] and "speed_max_rad_s" in too_fast["error"]
 
 
 def _check_log(path: Path) -> None:

@@ -367,7 +367,7 @@ class Supervisor:
         reset = self._reset_edge(events) if self.state is State.ARMED else False
         self._fill(out, measurement)
         if self.state is State.STOPPING:
-            setpoint = self._stopping_setpoint(events)
+            setpoint = self._stopping_setpoint(skipped, events)
         out.setpoint_rad_s = setpoint
         if self.state in CONTROLLING:
             self._control(out, skipped, held, setpoint, events)
@@ -458,16 +458,17 @@ class Supervisor:
         self._hold_left = max(0, round(self.stop_profile.hold_s / self.period_s))
         self._enter(State.STOPPING, f"stop by {who}: setpoint ramps to 0", self._pending)
 
-    def _stopping_setpoint(self, events: list[tuple[str, str]]) -> float:
-        """The ramp's setpoint this cycle, ``sp0 - k * rate * T`` down to zero (a closed form:
-        no drift from summing steps); at zero for ``hold_s``, then the stop's end state."""
-        self._stop_k += 1
+    def _stopping_setpoint(self, skipped: int, events: list[tuple[str, str]]) -> float:
+        """The ramp's setpoint this cycle, ``sp0 - k * rate * T`` down to zero, k counting
+        deadlines (skipped ones too: the rate is in time; a closed form: no drift from summing
+        steps); at zero for ``hold_s``, then the stop's end state."""
+        self._stop_k += 1 + skipped
         left = abs(self._stop_sp) - self._stop_k * self.stop_profile.ramp_rad_s2 * self.period_s
         if left > 0.0:
             return math.copysign(left, self._stop_sp)
         if self._hold_left <= 0:
             self._enter(self._after_stop, "setpoint ramp done: mode 0", events)
-        self._hold_left -= 1
+        self._hold_left -= 1 + skipped
         return 0.0
 
     def _reset_edge(self, events: list[tuple[str, str]]) -> bool:
