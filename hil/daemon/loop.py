@@ -118,8 +118,6 @@ class ControlLoop:
         self.ramp_at_end = ramp_at_end
         #: systemd's sd_notify (hil.daemon.sdnotify.Notifier): READY, STATUS, the watchdog
         self.notifier = notifier if notifier is not None and notifier.enabled else None
-        self._last_state = State.INIT
-        self._ready_sent = False
         proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
         self.load = checked_bus_load(cfg, proto, bitrate)
         self.result = LoopResult(bus_load=self.load)
@@ -135,6 +133,10 @@ class ControlLoop:
         self._stats_every = max(1, round(1.0 / cfg.timing.period_s))
         self._heartbeat_ns = round(self.rig.heartbeat_period_s * 1e9)
         self._encoder_timeout_ns = round(cfg.timing.encoder_timeout_s * 1e9)
+        self._init_run_state()
+
+    def _init_run_state(self) -> None:
+        """What the cycles carry from one to the next."""
         self._next_hb_ns = 0
         self._last_n: int | None = None  # the last cycle begun on the rig
         self._last_cmd: tuple[int, CommandMode] | None = None  # (n, mode) last sent
@@ -143,6 +145,7 @@ class ControlLoop:
         self._stop_asked = 0  # signals (or the end of the run) already handed to the supervisor
         self._stop_by_n: int | None = None  # a stop not done by this cycle is forced
         #: the clock of the rig-heartbeat rule: plant time in hil sim, the wall clock otherwise
+        clock = self.clock
         self._health_now = (
             (lambda: clock.now_ns() * 1e-9)
             if (self.synchronous or not self.lockstep)
@@ -150,6 +153,8 @@ class ControlLoop:
         )
         self._sp_origin = 0  # the cycle the setpoint profile's t = 0 is at
         self.config_revision = 0
+        self._last_state = State.INIT
+        self._ready_sent = False
 
     @property
     def state(self) -> State:
