@@ -29,17 +29,26 @@ HELP = "run the control daemon against a rig on a CAN bus (rig PC / vcan)"
 DESCRIPTION = """\
 Run CONFIG's experiment against the rig on a CAN bus: SYNC at each absolute deadline on
 CLOCK_MONOTONIC, wait timing.encoder_timeout_s for ENCODER, controller, COMMAND; every cycle,
-frame, event and 1 Hz timing statistics go to one MCAP under logging.dir. A latched rig fault
-is cleared with the fault-reset edge before the drive is enabled; any stop (end, SIGINT,
-SIGTERM, FAULT, error) sends a mode-0 COMMAND last. timing.realtime (SCHED_FIFO, affinity,
-mlockall, timer slack, GIL switch interval) is applied where allowed; what fails is a warning.
+frame, event and 1 Hz timing statistics go to one MCAP under logging.dir.
+Nothing enables the drive but arming, an operator's act: --arm (at start, once the rig is
+ready), or `hil ctl arm` with --ctl-socket; a latched rig fault is cleared with the
+fault-reset edge only on arming. --dry-run runs the whole loop armed but sends mode 0 (the
+commands it would send are logged). A stop (end of the run, SIGINT, SIGTERM, `hil ctl stop`)
+ramps the speed setpoint to zero at operation.stop_ramp_rad_s2, then sends mode 0; a second
+signal or a FAULT sends mode 0 at once. With --ctl-socket the daemon stays up in stopped and
+fault until `hil ctl shutdown` or SIGTERM, and --duration is its lifetime (default unlimited).
+One daemon per rig (a lock on the bus and node); a persisted boot counter goes out in
+DAEMON_HEARTBEAT; under systemd it sends READY, STATUS and WATCHDOG (deploy/, docs/rig-pc.md).
+timing.realtime (SCHED_FIFO, affinity, mlockall, timer slack, GIL switch interval) is applied
+where allowed; what fails is a warning.
 --lockstep runs against `hil emulate --lockstep` as fast as it answers (simulated clock, no
 deadlines; a rig silent for timing.lockstep_abort_s of wall time is a FAULT).
 The bus comes from the config's bus section, overridden by -i/-c/-b, with python-can's config
 file and CAN_* environment filling in the rest.
-Exit status: 0 when the run ends (or SIGINT/SIGTERM stops it) with its log complete, 1 on a
-FAULT, a lost bus, an error or an incomplete log, 2 for a bad config, a plan above
-bus.max_bus_load or a bus that cannot be opened."""
+Exit status: 0 when the run ends (or SIGINT/SIGTERM/`hil ctl shutdown` stops it) with its log
+complete, 1 on a FAULT (without a control socket), a lost bus, an error or an incomplete log,
+2 for a bad config, nothing to arm the run, a plan above bus.max_bus_load, a bus that cannot
+be opened or a rig held by another daemon."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
