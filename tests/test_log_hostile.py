@@ -245,14 +245,15 @@ def _writer_of(proc: subprocess.Popen, log_dir: Path, min_bytes: int = 50_000) -
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_killing_the_writer_mid_run_fails_the_run(tmp_path: Path, sig: signal.Signals) -> None:
     """The writer killed alone mid-run (SIGTERM: it finishes the file after its 3 s grace and
-    exits): records put after are lost, and `hil sim` says so and exits 1."""
+    exits): records put after are lost, the loop sees the writer dead (checked once a
+    second) and FAULTs, and `hil sim` says so and exits 1."""
     proc = _start_sim(tmp_path, 40.0)
     writer = _writer_of(proc, tmp_path / "logs")
     os.kill(writer, sig)  # the writer sets SIGTERM's disposition itself (finish, then exit)
     out, err = proc.communicate(timeout=180)
     assert "Traceback" not in err, err[-3000:]
     s = json.loads(out)
-    assert s["state"] == "finished"
+    assert s["state"] == "fault" and "log writer is dead" in s["reason"], s
     assert s["log_complete"] is False and s["log_dropped"] > 1000, s
     assert "writer" in s["log_error"]
     assert proc.returncode == 1
