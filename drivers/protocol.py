@@ -1,9 +1,11 @@
-"""The rig protocol: ``drivers/rig.dbc`` through cantools, re-addressed for a node and id base.
+"""The rig protocol: ``drivers/rig.dbc``, re-addressed for a node and id base.
 
-The DBC is the only description of the frame layouts. For the 1 kHz hot path a small codec
-is *derived* from the DBC's signal definitions at start-up (shift and mask on one
-little-endian integer); the tests check it equal to cantools on every message, so there is
-never a second hand-written layout. Received frames go through :class:`FrameDecoder`, which
+The DBC is the only description of the frame layouts. What is derived from it (ids, bit
+layouts, ranges, value tables; :mod:`drivers.dbc_layout`) is read from the JSON cached next
+to it when that was derived from this very DBC text, else parsed with cantools; the hot-path
+codec (:mod:`drivers.codec`, one precompiled ``struct`` layout per message) is built from it
+and tested equal to cantools on every message. cantools itself is imported only to parse a
+DBC or to write one (``hil dbc``). Received frames go through :class:`FrameDecoder`, which
 counts malformed frames by kind and drops them: nothing raises out of the receive path.
 The DBC is package data of ``drivers`` (read through :mod:`importlib.resources`), so it
 ships inside the wheel.
@@ -11,20 +13,24 @@ ships inside the wheel.
 
 from __future__ import annotations
 
-import math
-import struct
 from collections import Counter
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
-from importlib.resources import files
+from dataclasses import replace
+from functools import cached_property
 from importlib.resources.abc import Traversable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
-import cantools
 
-#: the rig DBC, shipped inside this package (a real file in a checkout and an installed wheel)
-DEFAULT_DBC: Traversable = files("drivers").joinpath("rig.dbc")
+from drivers.codec import FrameCodec
+from drivers.dbc_layout import DEFAULT_DBC, DEFAULT_LAYOUT, MessageLayout, load_layout, parse_dbc
+
+if TYPE_CHECKING:
+    import cantools
+
+__all__ = ["DEFAULT_DBC", "FrameCodec", "FrameDecoder", "Protocol", "validate_address"]
+
 NODE_ID_MIN, NODE_ID_MAX = 1, 15
 #: the highest id base that keeps every id (base + 0x5F) below CANopen's heartbeat range
 ID_BASE_MAX = 0x6A0
@@ -52,127 +58,8 @@ def validate_address(node_id: int, id_base: int) -> None:
         raise ValueError(f"id base {id_base:#x} must be in 0x0..{ID_BASE_MAX:#x}")
 
 
-@dataclass(frozen=True)
-class _Field:
-    name: str
-    start: int
-    length: int
-    signed: bool
-    is_float: bool
-    scale: float
-    offset: float
-    minimum: float | None
-    maximum: float | None
-
-    @property
-    def mask(self) -> int:
-        return (1 << self.length) - 1
-
-
-class FrameCodec:
-    """Encode/decode one message, derived from its cantools definition (raw values, no choices)."""
-
-    def __init__(self, message: cantools.database.Message):
-        self.name: str = message.name
-        self.frame_id: int = message.frame_id
-        self.length: int = message.length
-        fields = []
-        for s in message.signals:
-            if s.byte_order != "little_endian" or s.multiplexer_ids or s.is_multiplexer:
-                raise ValueError(
-                    f"{message.name}.{s.name}: hot-path codec needs plain little-endian"
-                )
-            if s.is_float and s.length not in (32, 64):
-                raise ValueError(f"{message.name}.{s.name}: float signals are 32 or 64 bits")
-            fields.append(
-                _Field(
-                    s.name,
-                    s.start,
-                    s.length,
-                    s.is_signed,
-                    s.is_float,
-                    float(s.scale),
-                    float(s.offset),
-                    s.minimum,
-                    s.maximum,
-                )
-            )
-        self.fields: tuple[_Field, ...] = tuple(fields)
-        self.signal_names = tuple(f.name for f in fields)
-        self._plan = tuple(
-            (
-                f.name,
-                f.start,
-                f.mask,
-                f.is_float,
-                (1 << (f.length - 1)) if f.signed else 0,
-                1 << f.length,
-                f.scale,
-                f.offset,
-                f.scale != 1.0 or f.offset != 0.0,
-                ("<f" if f.length == 32 else "<d") if f.is_float else "",
-                f.length // 8,
-            )
-            for f in fields
-        )
-
-    def decode(self, data: bytes | bytearray) -> dict[str, float | int]:
-        """Raw signal values from exactly ``length`` bytes (the caller checks the DLC)."""
-        raw = int.from_bytes(data, "little")
-        out: dict[str, float | int] = {}
-        for (
-            name,
-            start,
-            mask,
-            is_float,
-            sign_bit,
-            wrap,
-            scale,
-            offset,
-            scaled,
-            fmt,
-            nbytes,
-        ) in self._plan:
-            v = (raw >> start) & mask
-            if is_float:
-                out[name] = struct.unpack(fmt, v.to_bytes(nbytes, "little"))[0]
-                continue
-            if v & sign_bit:
-                v -= wrap
-            out[name] = v * scale + offset if scaled else v
-        return out
-
-    def encode(self, values: Mapping[str, float | int]) -> bytes:
-        """Bytes for ``values`` (every signal required); integers out of the DBC range raise."""
-        raw = 0
-        for f, (name, start, mask, is_float, _sb, _w, scale, offset, scaled, fmt, _nb) in zip(
-            self.fields, self._plan, strict=True
-        ):
-            v = values[name]
-            if is_float:
-                if not (f.minimum is None or f.minimum <= v) or not (
-                    f.maximum is None or v <= f.maximum
-                ):
-                    raise ValueError(f"{self.name}.{name} = {v!r}: outside the DBC range")
-                bits = int.from_bytes(struct.pack(fmt, v), "little")
-            else:
-                if scaled:
-                    v = round((v - offset) / scale)
-                elif not isinstance(v, int):
-                    if v != int(v):
-                        raise ValueError(f"{self.name}.{name} = {v!r}: needs an integer")
-                    v = int(v)
-                lo = f.minimum if f.minimum is not None else -math.inf
-                hi = f.maximum if f.maximum is not None else math.inf
-                if not lo <= v * scale + offset <= hi:
-                    raise ValueError(f"{self.name}.{name} = {v!r}: outside [{lo}, {hi}]")
-                bits = v & mask
-            raw |= bits << start
-        return raw.to_bytes(self.length, "little")
-
-
 class Protocol:
-    """The rig's messages for one node id and id base, loaded from the DBC."""
+    """The rig's messages for one node id and id base, from the DBC (its cached layout)."""
 
     def __init__(
         self,
@@ -183,21 +70,15 @@ class Protocol:
         validate_address(node_id, id_base)
         self.node_id = node_id
         self.id_base = id_base
-        source = Path(dbc_path) if isinstance(dbc_path, str) else dbc_path
-        self.db = cantools.database.load_string(
-            source.read_text(encoding="cp1252"), database_format="dbc", strict=True
-        )
-        file_attrs = self.db.dbc.attributes
-        file_base = file_attrs["HilIdBase"].value
-        file_node = file_attrs["HilNodeId"].value
-        for m in self.db.messages:
-            addressed = self._node_addressed(m)
-            offset = m.frame_id - file_base - (file_node if addressed else 0)
-            m.frame_id = id_base + offset + (node_id if addressed else 0)
-        file_attrs["HilIdBase"].value = id_base
-        file_attrs["HilNodeId"].value = node_id
-        self.db.refresh()
-        self.codecs: dict[str, FrameCodec] = {m.name: FrameCodec(m) for m in self.db.messages}
+        self.dbc_path = dbc_path
+        # the cached layout serves any DBC file with the shipped text; others are parsed
+        self._dbc_text, layout = load_layout(dbc_path, DEFAULT_LAYOUT)
+        self.version = layout.version
+        self.layouts: dict[str, MessageLayout] = {
+            m.name: replace(m, frame_id=self._readdressed(m, layout.id_base, layout.node_id))
+            for m in layout.messages
+        }
+        self.codecs: dict[str, FrameCodec] = {n: FrameCodec(m) for n, m in self.layouts.items()}
         self.ids: dict[str, int] = {name: c.frame_id for name, c in self.codecs.items()}
         for name in (SYNC, COMMAND):
             if self.modulus(name, "seq") != SEQ_MODULUS:
@@ -205,14 +86,21 @@ class Protocol:
                     f"{dbc_path}: {name}.seq is not {SEQ_MODULUS.bit_length() - 1} bits"
                 )
 
+    def _readdressed(self, m: MessageLayout, file_base: int, file_node: int) -> int:
+        """``m``'s id for this node and base (the file says which it was written for)."""
+        offset = m.frame_id - file_base - (file_node if m.node_addressed else 0)
+        return self.id_base + offset + (self.node_id if m.node_addressed else 0)
+
     def modulus(self, message: str, signal: str) -> int:
         """Where an unsigned counter signal wraps: 2**(its length in bits)."""
-        return 1 << self.db.get_message_by_name(message).get_signal_by_name(signal).length
+        return 1 << self.layouts[message].signal(signal).length
 
     def cycle_time_s(self, message: str) -> float:
         """A periodic message's period, the DBC's ``GenMsgCycleTime`` (ms) in s."""
-        attr = self.db.get_message_by_name(message).dbc.attributes["GenMsgCycleTime"]
-        return attr.value / 1000.0
+        ms = self.layouts[message].cycle_time_ms
+        if ms is None:
+            raise KeyError(f"{message} has no GenMsgCycleTime in the DBC")
+        return ms / 1000.0
 
     @staticmethod
     def _node_addressed(message: cantools.database.Message) -> bool:
@@ -221,8 +109,7 @@ class Protocol:
 
     def choices(self, message: str, signal: str) -> dict[str, int]:
         """A signal's value table as name -> raw value (e.g. COMMAND.mode: off/torque_nm/voltage)."""
-        sig = self.db.get_message_by_name(message).get_signal_by_name(signal)
-        return {str(name): int(value) for value, name in (sig.choices or {}).items()}
+        return {name: value for value, name in self.layouts[message].signal(signal).choices}
 
     def encode(self, message: str, values: Mapping[str, float | int]) -> bytes:
         return self.codecs[message].encode(values)
@@ -232,17 +119,33 @@ class Protocol:
     ) -> can.Message:
         """A ready-to-send python-can message."""
         codec = self.codecs[name]
+        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data (keywords cost 0.3 us more per frame)
         return can.Message(
-            timestamp=timestamp,
-            arbitration_id=codec.frame_id,
-            is_extended_id=False,
-            dlc=codec.length,
-            data=codec.encode(values),
+            timestamp, codec.frame_id, False, False, False, None, codec.length, codec.encode(values)
         )
 
     def filters(self, names: Iterable[str]) -> list[dict]:
         """python-can receive filters (kernel filters on SocketCAN) for these messages."""
         return [{"can_id": self.ids[n], "can_mask": 0x7FF, "extended": False} for n in names]
+
+    @cached_property
+    def db(self) -> cantools.database.Database:
+        """The cantools database of this DBC, re-addressed (parsed on first use: ~0.2 s)."""
+        db = parse_dbc(self._dbc_text)
+        file_attrs = db.dbc.attributes
+        file_base = file_attrs["HilIdBase"].value
+        file_node = file_attrs["HilNodeId"].value
+        for m in db.messages:
+            m.frame_id = self._readdressed(
+                MessageLayout(m.name, m.frame_id, m.length, (), self._node_addressed(m)),
+                file_base,
+                file_node,
+            )
+        file_attrs["HilIdBase"].value = self.id_base
+        file_attrs["HilNodeId"].value = self.node_id
+        db.refresh()
+        return db
 
     def dbc_string(self) -> str:
         """The DBC for this node id and id base (``hil dbc`` writes it)."""
@@ -260,19 +163,11 @@ class FrameDecoder:
 
     def __init__(self, protocol: Protocol, accept: Iterable[str]):
         self.protocol = protocol
-        self._by_id: dict[
-            int, tuple[str, FrameCodec, tuple[tuple[str, frozenset], ...], tuple[str, ...]]
-        ] = {}
+        #: id -> (name, codec, DLC, the codec's decode_valid)
+        self._by_id: dict[int, tuple[str, FrameCodec, int, object]] = {}
         for name in accept:
             codec = protocol.codecs[name]
-            msg = protocol.db.get_message_by_name(name)
-            enums = tuple(
-                (s.name, frozenset(int(v) for v in s.choices))
-                for s in msg.signals
-                if s.choices and len(s.choices) < (1 << s.length)
-            )
-            floats = tuple(s.name for s in msg.signals if s.is_float)
-            self._by_id[codec.frame_id] = (name, codec, enums, floats)
+            self._by_id[codec.frame_id] = (name, codec, codec.length, codec.decode_valid)
         self.malformed: Counter[str] = Counter()
         self.foreign = 0
         self.accepted = 0
@@ -284,38 +179,31 @@ class FrameDecoder:
     def decode(self, msg: can.Message) -> tuple[str, dict[str, float | int]] | None:
         """``(name, raw values)`` for a well-formed frame of ours, else None (counted)."""
         try:
-            if msg.is_error_frame or msg.is_extended_id:
-                self.foreign += 1
-                return None
             entry = self._by_id.get(msg.arbitration_id)
-            if entry is None:
+            if entry is None or msg.is_error_frame or msg.is_extended_id:
                 self.foreign += 1
                 return None
-            name, codec, enums, floats = entry
-            if msg.is_remote_frame:
-                self.malformed["remote_frame"] += 1
-                return None
-            if msg.is_fd:
-                self.malformed["fd_frame"] += 1
-                return None
+            name, codec, length, decode_valid = entry
             data = msg.data
-            if len(data) != codec.length or msg.dlc != codec.length:
-                self.malformed["wrong_dlc"] += 1
+            if msg.is_remote_frame or msg.is_fd or len(data) != length or msg.dlc != length:
+                self.malformed[self._frame_kind(msg)] += 1
                 return None
-            values = codec.decode(data)
-            for signal in floats:
-                if not math.isfinite(values[signal]):
-                    self.malformed["non_finite"] += 1
-                    return None
-            for signal, allowed in enums:
-                if values[signal] not in allowed:
-                    self.malformed[f"unknown_{signal}"] += 1
-                    return None
+            values = decode_valid(data)
+            if values is None:
+                self.malformed[codec.malformed_kind(codec.decode(data)) or "undecodable"] += 1
+                return None
             self.accepted += 1
             return name, values
         except Exception:  # the receive path never raises
             self.malformed["undecodable"] += 1
             return None
+
+    @staticmethod
+    def _frame_kind(msg: can.Message) -> str:
+        """Why a frame of ours is not a data frame of the DBC's length."""
+        if msg.is_remote_frame:
+            return "remote_frame"
+        return "fd_frame" if msg.is_fd else "wrong_dlc"
 
     @property
     def malformed_total(self) -> int:

@@ -83,7 +83,7 @@ def _close(a: dict, b: dict) -> bool:
 @pytest.mark.parametrize("db_name", ["rig", "synthetic"])
 def test_fresh_codecs_encode_and_decode_like_cantools(db_name) -> None:
     db = SYNTH if db_name == "synthetic" else cantools.database.load_string(DBC_TEXT)
-    codecs = {m.name: FrameCodec(m) for m in db.messages}
+    codecs = {m.name: FrameCodec.from_cantools(m) for m in db.messages}
     if db_name == "rig":
         assert {n: c.frame_id for n, c in Protocol().codecs.items()} == {
             m.name: m.frame_id for m in db.messages
@@ -117,7 +117,7 @@ def test_fresh_protocol_round_trips_like_cantools() -> None:
 
 
 def test_encode_refuses_out_of_range_and_non_integers_by_name() -> None:
-    codecs = {m.name: FrameCodec(m) for m in SYNTH.messages}
+    codecs = {m.name: FrameCodec.from_cantools(m) for m in SYNTH.messages}
     ok = {"temp": 0.0, "speed": 0.0, "offs": 5, "small": 0, "f32": 0}
     # offs has offset 5: the message gives the raw value, physical - 5
     with pytest.raises(ValueError, match=rf"SCALED\.offs = {1029 - 5}: outside \[5, 1028\]"):
@@ -144,7 +144,7 @@ def test_signals_without_a_range_are_unbounded() -> None:
     fl = cantools.database.Signal("f", 8, 32, is_signed=True, conversion=None)
     fl.is_float = True
     assert sig.minimum is None and sig.maximum is None
-    codec = FrameCodec(cantools.database.Message(0x1, "FREE", 5, [sig, fl]))
+    codec = FrameCodec.from_cantools(cantools.database.Message(0x1, "FREE", 5, [sig, fl]))
     for n in (-128, -1, 0, 127):
         for f in (-1e38, 0.0, 1e38):
             data = codec.encode({"n": n, "f": f})
@@ -155,16 +155,16 @@ def test_signals_without_a_range_are_unbounded() -> None:
 def test_codec_refuses_layouts_it_cannot_do() -> None:
     big = cantools.database.Signal("b", 7, 8, byte_order="big_endian")
     with pytest.raises(ValueError, match=r"BIG\.b: hot-path codec needs plain little-endian"):
-        FrameCodec(cantools.database.Message(0x1, "BIG", 1, [big]))
+        FrameCodec.from_cantools(cantools.database.Message(0x1, "BIG", 1, [big]))
     mux = cantools.database.Signal("m", 0, 4, is_multiplexer=True)
     muxed = cantools.database.Signal("v", 4, 4, multiplexer_ids=[1], multiplexer_signal="m")
     for signals in ([mux], [mux, muxed]):
         with pytest.raises(ValueError, match="little-endian"):
-            FrameCodec(cantools.database.Message(0x1, "MUX", 1, signals))
+            FrameCodec.from_cantools(cantools.database.Message(0x1, "MUX", 1, signals))
     half = cantools.database.Signal("h", 0, 16)
     half.is_float = True
     with pytest.raises(ValueError, match=r"HALF\.h: float signals are 32 or 64 bits"):
-        FrameCodec(cantools.database.Message(0x1, "HALF", 2, [half]))
+        FrameCodec.from_cantools(cantools.database.Message(0x1, "HALF", 2, [half]))
 
 
 @pytest.mark.parametrize("node", [1, 15])

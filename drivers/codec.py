@@ -1,0 +1,318 @@
+"""The hot-path frame codec: one precompiled layout per message, derived from its DBC layout.
+
+At 1 kHz each cycle encodes and decodes SYNC, ENCODER and COMMAND; cantools costs 4-20 us a
+frame, a loop over the signals 2-4 us. Here each message's layout becomes, once, a
+``struct.Struct`` whose items are the byte-aligned signals (``<iHBB`` for ENCODER) and one
+container integer per run of bytes holding bit fields, plus the shifts and masks that take
+the bit fields out of their container. The encode and decode functions are generated as
+Python source from the layout (``FrameCodec.source`` shows it) and compiled once, so a frame
+costs one ``struct`` call and one dict; bench/bench_codec.py measures it against cantools.
+
+Only numbers and the signals' names (as string literals, ``repr``) go into the source; local
+names are ``s0, s1, ...``. The generated encoder checks each value against its DBC range and
+otherwise hands the frame to the reference encoder (:meth:`FrameCodec.encode_checked`),
+which is the one place that says why a value is refused; integral floats for integer signals
+(``3.0``) also take that path and are accepted there.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING
+
+from drivers.dbc_layout import MessageLayout, SignalLayout
+
+if TYPE_CHECKING:
+    import cantools
+
+_INT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h"}
+_INT_CODES |= {(32, False): "I", (32, True): "i", (64, False): "Q", (64, True): "q"}
+_FLOAT_CODES = {32: "f", 64: "d"}
+_CONTAINER_CODES = {1: "B", 2: "H", 4: "I", 8: "Q"}
+
+
+def _f32_from_bits(bits: int) -> float:
+    return struct.unpack("<f", bits.to_bytes(4, "little"))[0]
+
+
+def _f64_from_bits(bits: int) -> float:
+    return struct.unpack("<d", bits.to_bytes(8, "little"))[0]
+
+
+def _f32_bits(x: float) -> int:
+    return int.from_bytes(struct.pack("<f", x), "little")
+
+
+def _f64_bits(x: float) -> int:
+    return int.from_bytes(struct.pack("<d", x), "little")
+
+
+_FROM_BITS = {32: "_f32_from_bits", 64: "_f64_from_bits"}
+_TO_BITS = {32: "_f32_bits", 64: "_f64_bits"}
+
+
+def _aligned(s: SignalLayout) -> bool:
+    """A signal that is one ``struct`` item of its own (whole, byte-aligned bytes)."""
+    return s.start % 8 == 0 and s.length in (8, 16, 32, 64)
+
+
+def _segments(layout: MessageLayout) -> list[tuple[int, int, list[SignalLayout]]]:
+    """The message's bytes as ``(first byte, byte count, signals)``, in byte order.
+
+    An aligned signal is a segment of its own; the other bytes split at every byte boundary
+    that no bit field crosses. A segment without signals is padding.
+    """
+    aligned = {s.start // 8: s for s in layout.signals if _aligned(s)}
+    fields = [s for s in layout.signals if not _aligned(s)]
+    out: list[tuple[int, int, list[SignalLayout]]] = []
+    byte = 0
+    while byte < layout.length:
+        if byte in aligned:
+            s = aligned[byte]
+            out.append((byte, s.length // 8, [s]))
+            byte += s.length // 8
+            continue
+        end = byte + 1
+        while end < layout.length and end not in aligned and any(
+            f.start < 8 * end < f.start + f.length for f in fields
+        ):
+            end += 1
+        inside = [f for f in fields if byte * 8 <= f.start < end * 8]
+        out.append((byte, end - byte, inside))
+        byte = end
+    return out
+
+
+def _is_item(first: int, signals: list[SignalLayout]) -> bool:
+    """A segment that is one aligned signal (its own ``struct`` item, no shifts)."""
+    return len(signals) == 1 and _aligned(signals[0]) and signals[0].start == 8 * first
+
+
+def _segment_code(first: int, size: int, signals: list[SignalLayout]) -> str:
+    if not signals:
+        return f"{size}x"
+    if _is_item(first, signals):
+        s = signals[0]
+        return _FLOAT_CODES[s.length] if s.is_float else _INT_CODES[(s.length, s.signed)]
+    return _CONTAINER_CODES.get(size, f"{size}s")
+
+
+def _int_bounds(s: SignalLayout) -> tuple[int | float, int | float]:
+    """The raw values the fast encoder takes: the DBC range within the signal's width."""
+    lo = -(1 << (s.length - 1)) if s.signed else 0
+    hi = (1 << (s.length - 1)) - 1 if s.signed else (1 << s.length) - 1
+    if s.minimum is not None:
+        lo = max(lo, s.minimum)
+    if s.maximum is not None:
+        hi = min(hi, s.maximum)
+    return lo, hi
+
+
+def _checks_enum(s: SignalLayout) -> bool:
+    """A value table that does not name every raw value: others are malformed."""
+    return bool(s.choices) and len(s.choices) < (1 << s.length)
+
+
+class FrameCodec:
+    """Encode/decode one message from its layout (raw values; value tables not applied)."""
+
+    def __init__(self, layout: MessageLayout):
+        self.layout = layout
+        self.name: str = layout.name
+        self.frame_id: int = layout.frame_id
+        self.length: int = layout.length
+        self.fields: tuple[SignalLayout, ...] = layout.signals
+        self.signal_names = tuple(s.name for s in layout.signals)
+        #: float signals, and signals whose value table leaves raw values unnamed
+        self.float_signals = tuple(s.name for s in layout.signals if s.is_float)
+        self.enums = tuple(
+            (s.name, frozenset(v for v, _ in s.choices)) for s in layout.signals if _checks_enum(s)
+        )
+        segments = _segments(layout)
+        self.struct = struct.Struct("<" + "".join(_segment_code(*seg) for seg in segments))
+        if self.struct.size != self.length:
+            raise ValueError(f"{self.name}: layout covers {self.struct.size} of {self.length} bytes")
+        self.source = _generate(self, segments)
+        namespace: dict = {
+            "_unpack": self.struct.unpack,
+            "_pack": self.struct.pack,
+            "_slow": self.encode_checked,
+            "_struct_error": struct.error,
+            "_from_bytes": int.from_bytes,
+            "_inf": math.inf,
+            "_f32_from_bits": _f32_from_bits,
+            "_f64_from_bits": _f64_from_bits,
+            "_f32_bits": _f32_bits,
+            "_f64_bits": _f64_bits,
+        }
+        exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)  # noqa: S102
+        self.decode: Callable[[bytes | bytearray], dict] = namespace["decode"]
+        self.decode_valid: Callable[[bytes | bytearray], dict | None] = namespace["decode_valid"]
+        self.encode: Callable[[Mapping[str, float | int]], bytes] = namespace["encode"]
+
+    @classmethod
+    def from_cantools(cls, message: cantools.database.Message) -> FrameCodec:
+        """The codec of one cantools message (tests and tools; the daemon reads the layout)."""
+        return cls(MessageLayout.from_cantools(message))
+
+    def malformed_kind(self, values: Mapping[str, float | int]) -> str | None:
+        """Why decoded values are refused: ``non_finite``, ``unknown_<signal>``, or None."""
+        for name in self.float_signals:
+            if not math.isfinite(values[name]):
+                return "non_finite"
+        for name, allowed in self.enums:
+            if values[name] not in allowed:
+                return f"unknown_{name}"
+        return None
+
+    def encode_checked(self, values: Mapping[str, float | int]) -> bytes:
+        """The reference encoder, signal by signal: the one place that refuses a value."""
+        raw = 0
+        for f in self.fields:
+            raw |= _field_bits(self.name, f, values[f.name]) << f.start
+        return raw.to_bytes(self.length, "little")
+
+
+def _field_bits(message: str, f: SignalLayout, v: float | int) -> int:
+    """One signal's bits (not yet shifted); raises ValueError naming the signal and value."""
+    mask = (1 << f.length) - 1
+    if f.is_float:
+        if not (f.minimum is None or f.minimum <= v) or not (f.maximum is None or v <= f.maximum):
+            raise ValueError(f"{message}.{f.name} = {v!r}: outside the DBC range")
+        return int.from_bytes(struct.pack("<f" if f.length == 32 else "<d", v), "little")
+    if f.scaled:
+        v = round((v - f.offset) / f.scale)
+    elif not isinstance(v, int):
+        if v != int(v):
+            raise ValueError(f"{message}.{f.name} = {v!r}: needs an integer")
+        v = int(v)
+    lo = f.minimum if f.minimum is not None else -math.inf
+    hi = f.maximum if f.maximum is not None else math.inf
+    if not lo <= v * f.scale + f.offset <= hi:
+        raise ValueError(f"{message}.{f.name} = {v!r}: outside [{lo}, {hi}]")
+    return v & mask
+
+
+# ---- source generation ---------------------------------------------------------------------
+
+
+def _extract(s: SignalLayout, container: str, shift: int, width: int) -> str:
+    """The expression for signal ``s`` from ``container`` (``width`` bits, ``s`` at ``shift``)."""
+    mask = (1 << s.length) - 1
+    if shift == 0 and s.length == width:
+        expr = container
+    elif shift + s.length == width:
+        expr = f"({container} >> {shift})"
+    else:
+        expr = f"({container} >> {shift} & {mask:#x})" if shift else f"({container} & {mask:#x})"
+    if s.is_float:
+        expr = f"{_FROM_BITS[s.length]}({expr})"
+    elif s.signed:
+        half = 1 << (s.length - 1)
+        expr = f"(({expr} ^ {half:#x}) - {half:#x})"
+    if s.scaled:
+        expr = f"({expr} * {s.scale!r} + {s.offset!r})"
+    return expr
+
+
+def _unpacked(segments) -> tuple[list[str], list[str], dict[str, str]]:
+    """Names of the unpacked items, lines converting byte-string containers, expressions."""
+    items, lines, exprs = [], [], {}
+    for first, size, signals in segments:
+        if not signals:
+            continue
+        item = f"c{first}"
+        items.append(item)
+        if _is_item(first, signals):
+            s = signals[0]
+            exprs[s.name] = f"({item} * {s.scale!r} + {s.offset!r})" if s.scaled else item
+            continue
+        if size not in _CONTAINER_CODES:
+            lines.append(f"    {item} = _from_bytes({item}, 'little')")
+        for s in signals:
+            exprs[s.name] = _extract(s, item, s.start - 8 * first, 8 * size)
+    return items, lines, exprs
+
+
+def _decode_source(codec: FrameCodec, segments) -> list[str]:
+    items, lines, exprs = _unpacked(segments)
+    unpack = f"    {', '.join(items)}{',' if len(items) == 1 else ''} = _unpack(data)"
+    if not items:  # a message without signals: the length is all there is
+        unpack = "    _unpack(data)"
+    body = ", ".join(f"{s.name!r}: {exprs[s.name]}" for s in codec.fields)
+    out = ["def decode(data):", unpack, *lines, f"    return {{{body}}}", ""]
+    # the same, refusing non-finite floats and values outside a partial value table
+    out += ["def decode_valid(data):", unpack, *lines]
+    local = {}
+    for i, s in enumerate(codec.fields):
+        local[s.name] = f"s{i}"
+        out.append(f"    s{i} = {exprs[s.name]}")
+    for name in codec.float_signals:
+        out.append(f"    if not -_inf < {local[name]} < _inf:\n        return None")
+    for name, allowed in codec.enums:
+        out.append(f"    if {local[name]} not in {set(sorted(allowed))!r}:\n        return None")
+    body = ", ".join(f"{s.name!r}: {local[s.name]}" for s in codec.fields)
+    out += [f"    return {{{body}}}", ""]
+    return out
+
+
+def _range_check(s: SignalLayout, local: str) -> str | None:
+    if s.is_float:
+        if s.minimum is None and s.maximum is None:
+            return None
+        lo = repr(float(s.minimum)) if s.minimum is not None else "-_inf"
+        hi = repr(float(s.maximum)) if s.maximum is not None else "_inf"
+        # NaN fails both comparisons: refused wherever the DBC gives a range
+        return f"{lo} <= {local} <= {hi}"
+    lo, hi = _int_bounds(s)
+    return f"{lo!r} <= {local} <= {hi!r}"
+
+
+def _packed(segments, local: dict[str, str]) -> list[str]:
+    """The ``_pack`` arguments, one per non-padding segment."""
+    args = []
+    for first, size, signals in segments:
+        if not signals:
+            continue
+        if _is_item(first, signals):
+            args.append(local[signals[0].name])
+            continue
+        parts = []
+        for s in signals:
+            bits = local[s.name]
+            if s.is_float:
+                bits = f"{_TO_BITS[s.length]}({bits})"
+            elif s.signed:
+                bits = f"({bits} & {(1 << s.length) - 1:#x})"
+            shift = s.start - 8 * first
+            parts.append(f"{bits} << {shift}" if shift else bits)
+        expr = " | ".join(parts)
+        if size not in _CONTAINER_CODES:
+            expr = f"({expr}).to_bytes({size}, 'little')"
+        args.append(expr)
+    return args
+
+
+def _encode_source(codec: FrameCodec, segments) -> list[str]:
+    if any(s.scaled for s in codec.fields):  # rounding and physical ranges: the reference path
+        return ["def encode(values):", "    return _slow(values)", ""]
+    local = {s.name: f"s{i}" for i, s in enumerate(codec.fields)}
+    out = ["def encode(values):"]
+    out += [f"    {local[s.name]} = values[{s.name!r}]" for s in codec.fields]
+    checks = [c for s in codec.fields if (c := _range_check(s, local[s.name])) is not None]
+    if checks:
+        out.append(f"    if not ({' and '.join(checks)}):\n        return _slow(values)")
+    out += [
+        "    try:",
+        f"        return _pack({', '.join(_packed(segments, local))})",
+        "    except (TypeError, _struct_error, OverflowError):  # e.g. 3.0 for an integer",
+        "        return _slow(values)",
+        "",
+    ]
+    return out
+
+
+def _generate(codec: FrameCodec, segments) -> str:
+    return "\n".join(_decode_source(codec, segments) + _encode_source(codec, segments))
