@@ -75,8 +75,10 @@ def _segments(layout: MessageLayout) -> list[tuple[int, int, list[SignalLayout]]
             byte += s.length // 8
             continue
         end = byte + 1
-        while end < layout.length and end not in aligned and any(
-            f.start < 8 * end < f.start + f.length for f in fields
+        while (
+            end < layout.length
+            and end not in aligned
+            and any(f.start < 8 * end < f.start + f.length for f in fields)
         ):
             end += 1
         inside = [f for f in fields if byte * 8 <= f.start < end * 8]
@@ -133,7 +135,9 @@ class FrameCodec:
         segments = _segments(layout)
         self.struct = struct.Struct("<" + "".join(_segment_code(*seg) for seg in segments))
         if self.struct.size != self.length:
-            raise ValueError(f"{self.name}: layout covers {self.struct.size} of {self.length} bytes")
+            raise ValueError(
+                f"{self.name}: layout covers {self.struct.size} of {self.length} bytes"
+            )
         self.source = _generate(self, segments)
         namespace: dict = {
             "_unpack": self.struct.unpack,
