@@ -18,6 +18,7 @@ which is the one place that says why a value is refused; integral floats for int
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
@@ -120,7 +121,9 @@ def _checks_enum(s: SignalLayout) -> bool:
 class FrameCodec:
     """Encode/decode one message from its layout (raw values; value tables not applied)."""
 
-    def __init__(self, layout: MessageLayout):
+    def __init__(self, layout: MessageLayout, *, one_integer: bool = False):
+        """``one_integer``: the whole frame as one little-endian integer, every signal by
+        shift and mask (the alternative bench/bench_codec.py measures; slower here)."""
         self.layout = layout
         self.name: str = layout.name
         self.frame_id: int = layout.frame_id
@@ -132,7 +135,7 @@ class FrameCodec:
         self.enums = tuple(
             (s.name, frozenset(v for v, _ in s.choices)) for s in layout.signals if _checks_enum(s)
         )
-        segments = _segments(layout)
+        segments = [(0, layout.length, list(layout.signals))] if one_integer else _segments(layout)
         self.struct = struct.Struct("<" + "".join(_segment_code(*seg) for seg in segments))
         if self.struct.size != self.length:
             raise ValueError(
@@ -143,6 +146,7 @@ class FrameCodec:
             "_unpack": self.struct.unpack,
             "_pack": self.struct.pack,
             "_slow": self.encode_checked,
+            "_get": operator.itemgetter(*self.signal_names) if self.signal_names else None,
             "_struct_error": struct.error,
             "_from_bytes": int.from_bytes,
             "_inf": math.inf,
@@ -248,30 +252,54 @@ def _decode_source(codec: FrameCodec, segments) -> list[str]:
     body = ", ".join(f"{s.name!r}: {exprs[s.name]}" for s in codec.fields)
     out = ["def decode(data):", unpack, *lines, f"    return {{{body}}}", ""]
     # the same, refusing non-finite floats and values outside a partial value table
+    checked = [*codec.float_signals, *(name for name, _ in codec.enums)]
+    if not checked:
+        return [*out, "decode_valid = decode", ""]
     out += ["def decode_valid(data):", unpack, *lines]
     local = {}
-    for i, s in enumerate(codec.fields):
-        local[s.name] = f"s{i}"
-        out.append(f"    s{i} = {exprs[s.name]}")
+    for i, name in enumerate(dict.fromkeys(checked)):
+        local[name] = f"s{i}"
+        out.append(f"    s{i} = {exprs[name]}")
     for name in codec.float_signals:
         out.append(f"    if not -_inf < {local[name]} < _inf:\n        return None")
     for name, allowed in codec.enums:
         out.append(f"    if {local[name]} not in {set(sorted(allowed))!r}:\n        return None")
-    body = ", ".join(f"{s.name!r}: {local[s.name]}" for s in codec.fields)
+    body = ", ".join(f"{s.name!r}: {local.get(s.name, exprs[s.name])}" for s in codec.fields)
     out += [f"    return {{{body}}}", ""]
     return out
 
 
-def _range_check(s: SignalLayout, local: str) -> str | None:
-    if s.is_float:
-        if s.minimum is None and s.maximum is None:
-            return None
-        lo = repr(float(s.minimum)) if s.minimum is not None else "-_inf"
-        hi = repr(float(s.maximum)) if s.maximum is not None else "_inf"
-        # NaN fails both comparisons: refused wherever the DBC gives a range
-        return f"{lo} <= {local} <= {hi}"
-    lo, hi = _int_bounds(s)
-    return f"{lo!r} <= {local} <= {hi!r}"
+def _checks(segments, local: dict[str, str]) -> list[str]:
+    """What must hold before ``_pack``: the DBC ranges ``struct`` does not check itself.
+
+    ``struct`` refuses integers outside an item's type (``struct.error``), so an aligned
+    integer needs a check only where the DBC range is narrower. A bit field of the full
+    unsigned range is in range when nothing is left after shifting out its width (a
+    negative value leaves -1); those are OR-ed into one test per width. NaN fails any range.
+    """
+    checks, full = [], {}
+    for first, _size, signals in segments:
+        for s in signals:
+            x = local[s.name]
+            if s.is_float:
+                if s.minimum is not None or s.maximum is not None:
+                    lo = repr(float(s.minimum)) if s.minimum is not None else "-_inf"
+                    hi = repr(float(s.maximum)) if s.maximum is not None else "_inf"
+                    checks.append(f"{lo} <= {x} <= {hi}")
+                continue
+            lo, hi = _int_bounds(s)
+            width_lo = -(1 << (s.length - 1)) if s.signed else 0
+            width_hi = (1 << (s.length - 1)) - 1 if s.signed else (1 << s.length) - 1
+            if _is_item(first, [s]) and (lo, hi) == (width_lo, width_hi):
+                continue
+            if not s.signed and (lo, hi) == (width_lo, width_hi):
+                full.setdefault(s.length, []).append(x)
+                continue
+            checks.append(f"{lo!r} <= {x} <= {hi!r}")
+    if full:
+        shifted = " | ".join(f"({' | '.join(xs)}) >> {n}" for n, xs in sorted(full.items()))
+        checks.append(f"not ({shifted})")
+    return checks
 
 
 def _packed(segments, local: dict[str, str]) -> list[str]:
@@ -302,17 +330,22 @@ def _packed(segments, local: dict[str, str]) -> list[str]:
 def _encode_source(codec: FrameCodec, segments) -> list[str]:
     if any(s.scaled for s in codec.fields):  # rounding and physical ranges: the reference path
         return ["def encode(values):", "    return _slow(values)", ""]
+    if not codec.fields:
+        return ["def encode(values):", "    return _pack()", ""]
     local = {s.name: f"s{i}" for i, s in enumerate(codec.fields)}
-    out = ["def encode(values):"]
-    out += [f"    {local[s.name]} = values[{s.name!r}]" for s in codec.fields]
-    checks = [c for s in codec.fields if (c := _range_check(s, local[s.name])) is not None]
+    names = ", ".join(local.values())
+    get = "_get(values)" if len(local) > 1 else f"values[{codec.fields[0].name!r}]"
+    checks = _checks(segments, local)
+    pack = f"_pack({', '.join(_packed(segments, local))})"
+    out = ["def encode(values):", f"    {names} = {get}", "    try:"]
     if checks:
-        out.append(f"    if not ({' and '.join(checks)}):\n        return _slow(values)")
+        out += [f"        if {' and '.join(checks)}:", f"            return {pack}"]
+    else:
+        out += [f"        return {pack}"]
     out += [
-        "    try:",
-        f"        return _pack({', '.join(_packed(segments, local))})",
         "    except (TypeError, _struct_error, OverflowError):  # e.g. 3.0 for an integer",
-        "        return _slow(values)",
+        "        pass",
+        "    return _slow(values)  # refuses with the reason, or takes an integral float",
         "",
     ]
     return out
