@@ -39,7 +39,6 @@ from itertools import accumulate, repeat
 from operator import mul
 
 import numpy as np
-from scipy.linalg import expm
 
 #: a step length that is not whole grid steps gets its own block after this many uses
 CUSTOM_AFTER_USES = 3
@@ -67,6 +66,8 @@ def taylor_order(
     """Order after which Taylor terms of expm(m h) are below tol (row-relative); checked
     against scipy's expm (which itself is only good to ~1e-14 row-relative here)."""
     if exact is None:
+        from scipy.linalg import expm  # imported where used: 0.2-0.35 s, only plants need it
+
         exact = expm(m * h)
     scale = np.maximum(np.abs(exact).max(axis=1, keepdims=True), 1e-300)
     term = np.eye(m.shape[0])
@@ -130,6 +131,8 @@ class PiecewiseAffineFlow:
         # then the stacked M^j/j!: ((J+1)(g + n), n)
         self._taylor: list[np.ndarray] = []
         self._order: list[int] = []
+        from scipy.linalg import expm  # imported where used: 0.2-0.35 s, only plants need it
+
         for reg in self.regions:
             # expm once; the grid points by products (rounding grows ~k eps, k <= K)
             phis = [np.eye(n), expm(reg.m * s)]
