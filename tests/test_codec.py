@@ -26,6 +26,7 @@ from drivers.dbc_layout import (
     DEFAULT_DBC,
     DEFAULT_LAYOUT,
     DbcLayout,
+    MessageLayout,
     dbc_sha256,
     layout_from_dbc,
     load_layout,
@@ -81,9 +82,12 @@ DATABASES = {"rig": RIG, "synthetic": SYNTH}
 MESSAGES = [(db, m.name) for db, d in DATABASES.items() for m in d.messages]
 
 
-def _codec(db: str, name: str) -> tuple[cantools.database.Message, FrameCodec]:
+def _codec(
+    db: str, name: str, one_integer: bool = False
+) -> tuple[cantools.database.Message, FrameCodec]:
     message = DATABASES[db].get_message_by_name(name)
-    return message, FrameCodec.from_cantools(message)
+    layout = MessageLayout.from_cantools(message)
+    return message, FrameCodec(layout, one_integer=one_integer)
 
 
 def _int_range(s) -> tuple[int, int]:
@@ -134,9 +138,10 @@ def _same(a: dict, b: dict) -> bool:
     return True
 
 
+@pytest.mark.parametrize("one_integer", [False, True], ids=["struct", "one_integer"])
 @pytest.mark.parametrize("db,name", MESSAGES)
-def test_encode_equals_cantools_on_random_and_extreme_values(db, name) -> None:
-    message, codec = _codec(db, name)
+def test_encode_equals_cantools_on_random_and_extreme_values(db, name, one_integer) -> None:
+    message, codec = _codec(db, name, one_integer)
     rng = random.Random(f"encode {db} {name}")
     for _ in range(400):
         values = {s.name: _draw(rng, s) for s in message.signals}
@@ -145,9 +150,10 @@ def test_encode_equals_cantools_on_random_and_extreme_values(db, name) -> None:
         assert codec.encode_checked(values) == expected, values
 
 
+@pytest.mark.parametrize("one_integer", [False, True], ids=["struct", "one_integer"])
 @pytest.mark.parametrize("db,name", MESSAGES)
-def test_decode_equals_cantools_on_random_bytes(db, name) -> None:
-    message, codec = _codec(db, name)
+def test_decode_equals_cantools_on_random_bytes(db, name, one_integer) -> None:
+    message, codec = _codec(db, name, one_integer)
     rng = random.Random(f"decode {db} {name}")
     patterns = [bytes(message.length), b"\xff" * message.length, b"\x80" * message.length]
     for raw in patterns + [rng.randbytes(message.length) for _ in range(600)]:
