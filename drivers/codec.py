@@ -141,7 +141,7 @@ class FrameCodec:
             raise ValueError(
                 f"{self.name}: layout covers {self.struct.size} of {self.length} bytes"
             )
-        self.source = _generate(self, segments)
+        self.source, tables = _generate(self, segments)
         namespace: dict = {
             "_unpack": self.struct.unpack,
             "_pack": self.struct.pack,
@@ -155,6 +155,7 @@ class FrameCodec:
             "_f32_bits": _f32_bits,
             "_f64_bits": _f64_bits,
         }
+        namespace |= tables
         exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)  # noqa: S102
         self.decode: Callable[[bytes | bytearray], dict] = namespace["decode"]
         self.decode_valid: Callable[[bytes | bytearray], dict | None] = namespace["decode_valid"]
@@ -225,9 +226,23 @@ def _extract(s: SignalLayout, container: str, shift: int, width: int) -> str:
     return expr
 
 
-def _unpacked(segments) -> tuple[list[str], list[str], dict[str, str]]:
-    """Names of the unpacked items, lines converting byte-string containers, expressions."""
-    items, lines, exprs = [], [], {}
+def _byte_table(first: int, signals: list[SignalLayout]) -> list[tuple[int, ...]] | None:
+    """For a one-byte container of plain unsigned fields (status bits): each byte's values.
+
+    One lookup and one tuple unpack cost less than a shift and a mask per field (ENCODER's
+    decode: 0.45 instead of 0.57 us).
+    """
+    if len(signals) < 2 or any(s.signed or s.is_float or s.scaled for s in signals):
+        return None
+    return [
+        tuple(b >> (s.start - 8 * first) & ((1 << s.length) - 1) for s in signals)
+        for b in range(256)
+    ]
+
+
+def _unpacked(segments) -> tuple[list[str], list[str], dict[str, str], dict[str, list]]:
+    """Names of the unpacked items, lines converting containers, expressions, byte tables."""
+    items, lines, exprs, tables = [], [], {}, {}
     for first, size, signals in segments:
         if not signals:
             continue
@@ -237,15 +252,22 @@ def _unpacked(segments) -> tuple[list[str], list[str], dict[str, str]]:
             s = signals[0]
             exprs[s.name] = f"({item} * {s.scale!r} + {s.offset!r})" if s.scaled else item
             continue
+        table = _byte_table(first, signals) if size == 1 else None
+        if table is not None:
+            tables[f"_t{first}"] = table
+            names = [f"t{first}_{i}" for i in range(len(signals))]
+            lines.append(f"    {', '.join(names)} = _t{first}[{item}]")
+            exprs.update((s.name, n) for s, n in zip(signals, names, strict=True))
+            continue
         if size not in _CONTAINER_CODES:
             lines.append(f"    {item} = _from_bytes({item}, 'little')")
         for s in signals:
             exprs[s.name] = _extract(s, item, s.start - 8 * first, 8 * size)
-    return items, lines, exprs
+    return items, lines, exprs, tables
 
 
 def _decode_source(codec: FrameCodec, segments) -> list[str]:
-    items, lines, exprs = _unpacked(segments)
+    items, lines, exprs, _ = _unpacked(segments)
     unpack = f"    {', '.join(items)}{',' if len(items) == 1 else ''} = _unpack(data)"
     if not items:  # a message without signals: the length is all there is
         unpack = "    _unpack(data)"
@@ -258,12 +280,16 @@ def _decode_source(codec: FrameCodec, segments) -> list[str]:
     out += ["def decode_valid(data):", unpack, *lines]
     local = {}
     for i, name in enumerate(dict.fromkeys(checked)):
+        if exprs[name].isidentifier():  # already a local: check it as it is
+            local[name] = exprs[name]
+            continue
         local[name] = f"s{i}"
         out.append(f"    s{i} = {exprs[name]}")
     for name in codec.float_signals:
         out.append(f"    if not -_inf < {local[name]} < _inf:\n        return None")
     for name, allowed in codec.enums:
-        out.append(f"    if {local[name]} not in {set(sorted(allowed))!r}:\n        return None")
+        table = "{" + ", ".join(map(str, sorted(allowed))) + "}"
+        out.append(f"    if {local[name]} not in {table}:\n        return None")
     body = ", ".join(f"{s.name!r}: {local.get(s.name, exprs[s.name])}" for s in codec.fields)
     out += [f"    return {{{body}}}", ""]
     return out
@@ -351,5 +377,7 @@ def _encode_source(codec: FrameCodec, segments) -> list[str]:
     return out
 
 
-def _generate(codec: FrameCodec, segments) -> str:
-    return "\n".join(_decode_source(codec, segments) + _encode_source(codec, segments))
+def _generate(codec: FrameCodec, segments) -> tuple[str, dict[str, list]]:
+    """The module source defining decode, decode_valid and encode; the byte tables it uses."""
+    source = "\n".join(_decode_source(codec, segments) + _encode_source(codec, segments))
+    return source, _unpacked(segments)[3]

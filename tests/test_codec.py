@@ -40,7 +40,8 @@ F32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
 
 # Layouts the rig DBC lacks but the codec derives: bit fields crossing bytes (a 3-byte
 # container), padding bytes, scale and offset, signed fields off byte boundaries, 64-bit
-# integers, a float off byte boundaries, a 64-bit float with a range, a float without one.
+# integers, a float off byte boundaries, a 64-bit float with a range, a float without one,
+# a byte of unsigned fields (decoded by table) with a partial value table and a narrow range.
 SYNTH_DBC = """VERSION ""
 NS_ :
 BS_:
@@ -72,7 +73,12 @@ BO_ 106 OFFFLOAT: 6 A
 BO_ 107 PADDED: 6 A
  SG_ a : 8|8@1+ (1,0) [0|255] "" B
  SG_ b : 32|3@1+ (1,0) [0|7] "" B
+BO_ 108 NIBBLES: 2 A
+ SG_ a : 0|3@1+ (1,0) [0|7] "" B
+ SG_ b : 3|5@1+ (1,0) [0|20] "" B
+ SG_ c : 8|8@1- (1,0) [-128|127] "" B
 VAL_ 103 nib 0 "zero" 1 "one" 2 "two" ;
+VAL_ 108 b 0 "none" 3 "three" 17 "seventeen" ;
 SIG_VALTYPE_ 101 x : 2;
 SIG_VALTYPE_ 102 y : 1;
 SIG_VALTYPE_ 106 g : 1;
