@@ -17,6 +17,7 @@ which is the one place that says why a value is refused; integral floats for int
 
 from __future__ import annotations
 
+import itertools
 import math
 import operator
 import struct
@@ -240,6 +241,22 @@ def _byte_table(first: int, signals: list[SignalLayout]) -> list[tuple[int, ...]
     ]
 
 
+def _encode_table(first: int, signals: list[SignalLayout]) -> dict[tuple, int] | None:
+    """The inverse for encoding: every in-range combination of the byte's values -> the byte.
+
+    The lookup is the range check too: a value outside its DBC range is not a key (an
+    integral float or a bool hashes as its integer and is taken as it).
+    """
+    if _byte_table(first, signals) is None:
+        return None
+    ranges = [range(int(lo), int(hi) + 1) for lo, hi in map(_int_bounds, signals)]
+    shifts = [s.start - 8 * first for s in signals]
+    return {
+        values: sum(v << sh for v, sh in zip(values, shifts, strict=True))
+        for values in itertools.product(*ranges)
+    }
+
+
 def _unpacked(segments) -> tuple[list[str], list[str], dict[str, str], dict[str, list]]:
     """Names of the unpacked items, lines converting containers, expressions, byte tables."""
     items, lines, exprs, tables = [], [], {}, {}
@@ -304,7 +321,9 @@ def _checks(segments, local: dict[str, str]) -> list[str]:
     negative value leaves -1); those are OR-ed into one test per width. NaN fails any range.
     """
     checks, full = [], {}
-    for first, _size, signals in segments:
+    for first, size, signals in segments:
+        if size == 1 and _encode_table(first, signals) is not None:
+            continue  # the table lookup is the check
         for s in signals:
             x = local[s.name]
             if s.is_float:
@@ -336,6 +355,9 @@ def _packed(segments, local: dict[str, str]) -> list[str]:
             continue
         if _is_item(first, signals):
             args.append(local[signals[0].name])
+            continue
+        if size == 1 and _encode_table(first, signals) is not None:
+            args.append(f"_e{first}[{', '.join(local[s.name] for s in signals)}]")
             continue
         parts = []
         for s in signals:
@@ -369,7 +391,7 @@ def _encode_source(codec: FrameCodec, segments) -> list[str]:
     else:
         out += [f"        return {pack}"]
     out += [
-        "    except (TypeError, _struct_error, OverflowError):  # e.g. 3.0 for an integer",
+        "    except (TypeError, KeyError, _struct_error, OverflowError):  # e.g. 3.0, out of range",
         "        pass",
         "    return _slow(values)  # refuses with the reason, or takes an integral float",
         "",
@@ -380,4 +402,9 @@ def _encode_source(codec: FrameCodec, segments) -> list[str]:
 def _generate(codec: FrameCodec, segments) -> tuple[str, dict[str, list]]:
     """The module source defining decode, decode_valid and encode; the byte tables it uses."""
     source = "\n".join(_decode_source(codec, segments) + _encode_source(codec, segments))
-    return source, _unpacked(segments)[3]
+    tables: dict = _unpacked(segments)[3]
+    for first, size, signals in segments:
+        table = _encode_table(first, signals) if size == 1 else None
+        if table is not None:
+            tables[f"_e{first}"] = table
+    return source, tables
