@@ -11,8 +11,9 @@ file) is parsed afresh, so the cache can be stale only in speed, never in conten
 Why package data and not a user cache keyed by the hash: the shipped DBC is the one every run
 uses; its layout is then read-only data of the install (no cache directory to create, no
 races between processes starting together, the first start is as fast as the next), and a
-stale JSON is caught by a test before it ships. A DBC of the user's own (``--dbc``-style
-paths, ``hil dbc`` output read back) is rare and parsed each time.
+stale JSON is caught by a test before it ships. A DBC of the user's own (another
+``dbc_path`` given to :class:`~drivers.protocol.Protocol`, e.g. ``hil dbc`` output read
+back) is rare and parsed each time.
 
 Regenerate after editing the DBC: ``python -m drivers.dbc_layout``.
 """
@@ -25,7 +26,7 @@ from dataclasses import asdict, dataclass
 from importlib.resources import files
 from importlib.resources.abc import Traversable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # cantools is imported only where a DBC is parsed
     import cantools
@@ -206,7 +207,7 @@ def write_layout(dbc: Traversable | Path = DEFAULT_DBC, out: Path | None = None)
     return target
 
 
-def _main(argv: list[str] | None = None) -> Any:
+def _main(argv: list[str] | None = None) -> None:
     import argparse
 
     parser = argparse.ArgumentParser(
