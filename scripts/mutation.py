@@ -48,8 +48,8 @@ class Group:
 GROUPS = (
     Group(
         "protocol",
-        ("drivers/protocol.py",),
-        ("tests/test_drivers_protocol.py", "tests/test_mutants_protocol.py"),
+        ("drivers/protocol.py", "drivers/codec.py", "drivers/dbc_layout.py"),
+        ("tests/test_drivers_protocol.py", "tests/test_mutants_protocol.py", "tests/test_codec.py"),
     ),
     Group(
         "cycle",

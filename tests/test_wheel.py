@@ -124,6 +124,7 @@ def test_wheel_contents(wheel: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     shipped = {f"hil_configs/{p.name}" for p in (ROOT / "configs").glob("*.yaml")}
     assert shipped <= names and "drivers/rig.dbc" in names and "hil_configs/__init__.py" in names
+    assert "drivers/rig.layout.json" in names  # the DBC's cached layout (no cantools at start)
     assert not any(n.startswith(("tests/", "configs/", "bench/")) for n in names)
     (meta,) = (n for n in names if n.endswith(".dist-info/METADATA"))
     metadata = zipfile.ZipFile(wheel).read(meta).decode()
