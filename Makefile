@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-host test-vcan lint bench venv clean mutation
+.PHONY: demo test test-host test-vcan lint bench venv clean mutation soak
 
 venv: $(STAMP)
 
@@ -49,6 +49,12 @@ $(MUTATION_STAMP): $(STAMP) pyproject.toml
 
 mutation: $(MUTATION_STAMP)
 	$(PY) scripts/mutation.py $(GROUPS)
+
+# A soak of the operated daemon (not part of `make test`): SOAK_S seconds of
+# `hil sim --wall-clock` through `hil ctl`, resident memory watched (scripts/soak.py).
+SOAK_S ?= 600
+soak: $(STAMP)
+	$(PY) scripts/soak.py --seconds $(SOAK_S)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .vcan-reports

@@ -27,8 +27,10 @@ Timing rules (the supervisor keeps the others; docs/design.md, "One control cycl
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import can
 
@@ -52,6 +54,7 @@ from hil.mcapio import schemas
 from hil.mcapio.can_plugin import frame_record
 from hil.mcapio.sink import NullSink, Sink
 from hil.mcapio.topics import CAN_RX, CAN_TX, CYCLE, EVENTS, STATS
+from hil.mcapio.writer_proc import LOW_SPACE_BYTES
 
 #: ``(bus, protocol, on_event=, on_frame=) -> RigLink``: the rig profile
 RigProfile = Callable[..., RigLink]
@@ -425,6 +428,22 @@ class ControlLoop:
         if err:
             self.event("warning", f"sd_notify: {err}")
 
+    def _log_trouble(self) -> str | None:
+        """A dead log writer, or a disk nearly full (below the writer's own warning level):
+        the daemon stops before the log is lost, not after."""
+        if not self.sink.writer_alive():
+            return "the log writer is dead: the log is incomplete"
+        path = getattr(self.sink, "path", None)
+        if path is None:
+            return None
+        try:
+            free = shutil.disk_usage(Path(path).parent).free
+        except OSError:
+            return None
+        if free < LOW_SPACE_BYTES:
+            return f"the disk of the log is nearly full: {free / 1e6:.1f} MB free in {Path(path).parent}"
+        return None
+
     def _rig_reports(self) -> None:
         """The rig's heartbeats and EMCYs since the last cycle, to the supervisor."""
         now, sup = self._health_now(), self.supervisor
@@ -437,8 +456,10 @@ class ControlLoop:
 
     def _once_a_second(self, n: int) -> None:
         self._stats_record()
-        if not self.sink.writer_alive() and self.state is not State.FAULT:
-            self._events(self.supervisor.fault("the log writer is dead: the log is incomplete"))
+        if self.state is not State.FAULT:
+            why = self._log_trouble()
+            if why:
+                self._events(self.supervisor.fault(why))
         if self.on_progress is not None:
             self.on_progress(n + 1, self.n_end, str(self.state))
 
