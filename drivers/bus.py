@@ -3,7 +3,17 @@
 :func:`open_bus_from` takes the config's bus section and the CLI's ``-i/-c/-b/--bus-kwargs``
 (:func:`add_bus_arguments`; CLI wins); whatever is left unset comes from python-can's own
 sources (config file section ``context``, ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``).
-Every way opening fails is one :class:`BusOpenError`. :class:`RigBus` wraps the
+Every way opening fails is one :class:`BusOpenError`.
+
+The bitrate follows the same order: ``-b`` (or ``--bus-kwargs bitrate=``), the config's
+``bus.bitrate``, then python-can's ``CAN_BITRATE`` and config file; nothing set passes
+nothing and lets the interface use its own default (:func:`requested_bitrate`). A bitrate that
+makes no sense is a :class:`BitrateError`. The bitrate a bus runs at (:func:`bitrate_in_effect`)
+is the one requested, except on SocketCAN, where python-can ignores a bitrate argument and the
+interface's own (netlink, ``ip -details -json link show``) wins; vcan and python-can's
+virtual bus have none, so the requested one (or 1 Mbit/s) is only a nominal figure.
+
+:class:`RigBus` wraps the
 bus: kernel receive filters for our ids, a large socket receive buffer and the kernel's
 receive-drop counter (SO_RXQ_OVFL) on SocketCAN, ENOBUFS on send counted, error frames
 decoded into counted events, and a lost bus raised as :class:`BusLost`.
@@ -16,12 +26,17 @@ Timestamps: on SocketCAN a received frame's ``timestamp`` is the kernel's receiv
 from __future__ import annotations
 
 import argparse
+import configparser
 import errno
+import json
+import os
 import select
 import socket
 import struct
+import subprocess
 import time
 from collections import Counter, deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -117,6 +132,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     can.cli.add_bus_arguments(
         parser, group_title="bus (python-can; overrides the config's bus section)"
     )
+    for action in parser._actions:  # python-can's -b takes any int, -5 and 0 included
+        if action.dest == "bitrate":
+            action.type = _bitrate_option
+            action.help = f"bitrate in bit/s, 1 to {MAX_CLASSIC_BITRATE} (classic CAN)"
 
 
 def bus_kwargs_from(
@@ -155,8 +174,10 @@ def open_bus(**kwargs: Any) -> can.BusABC:
 def open_bus_from(bus_cfg: Any, namespace: argparse.Namespace | None = None) -> can.BusABC:
     """The bus of a config's bus section (``interface``, ``channel``, ``bitrate``, ``context``;
     duck-typed), overridden by the CLI's bus options in ``namespace``. Raises
-    :class:`BusOpenError` (the commands exit with status 2 on it).
+    :class:`BusOpenError` (the commands exit with status 2 on it), a bad bitrate from any
+    source included (:class:`BitrateError`), before python-can is asked for the bus.
     """
+    requested_bitrate(bus_cfg, namespace)
     return open_bus(
         **bus_kwargs_from(
             interface=bus_cfg.interface,
@@ -165,6 +186,237 @@ def open_bus_from(bus_cfg: Any, namespace: argparse.Namespace | None = None) -> 
             context=bus_cfg.context,
             namespace=namespace,
         )
+    )
+
+
+# ---- the bitrate -----------------------------------------------------------------------
+
+#: classic CAN's highest bitrate (ISO 11898-1); CAN FD's faster data phase is ``data_bitrate``
+MAX_CLASSIC_BITRATE = 1_000_000
+#: the bus-load check's nominal bitrate on a bus with none when nothing is set: the CAN maximum
+NOMINAL_BITRATE = 1_000_000
+BITRATE_ALLOWED = (
+    f"must be a whole number of bit/s from 1 to {MAX_CLASSIC_BITRATE} (classic CAN's maximum)"
+)
+#: :attr:`RequestedBitrate.source` when no source sets a bitrate
+NOTHING_SET = "nothing set"
+
+
+class BitrateError(BusOpenError):
+    """A bitrate that makes no sense (not an integer, not positive, above 1 Mbit/s).
+
+    ``name`` is the source that gave it (``-b/--bitrate``, ``bus.bitrate``, ``CAN_BITRATE``,
+    a python-can config file), ``value`` what it said, ``allowed`` what is allowed.
+    """
+
+    def __init__(self, name: str, value: object, allowed: str = BITRATE_ALLOWED):
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"{name} = {value!r}: {allowed}")
+
+
+def checked_bitrate(value: object, name: str) -> int:
+    """``value`` as a bitrate in bit/s, a string read as python-can reads one; else BitrateError."""
+    parsed = can.util.cast_from_string(value) if isinstance(value, str) else value
+    if isinstance(parsed, bool) or not isinstance(parsed, int):
+        raise BitrateError(name, value)
+    if not 0 < parsed <= MAX_CLASSIC_BITRATE:
+        raise BitrateError(name, value)
+    return parsed
+
+
+def _bitrate_option(text: str) -> int:
+    """``-b``'s type: a bad bitrate is argparse's usage error (status 2) before anything opens."""
+    try:
+        return checked_bitrate(text, "-b/--bitrate")
+    except BitrateError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc.allowed}") from None
+
+
+@dataclass(frozen=True)
+class RequestedBitrate:
+    """The bitrate python-can is given or resolves itself, and its source (None: nothing set)."""
+
+    bitrate: int | None
+    source: str
+
+
+def requested_bitrate(
+    bus_cfg: Any, namespace: argparse.Namespace | None = None
+) -> RequestedBitrate:
+    """The bitrate asked for: the CLI, the config's ``bus.bitrate``, then python-can's sources.
+
+    The same order :func:`open_bus_from` and python-can's ``can.util.load_config`` apply, so
+    this is what the interface receives; each value is checked (:class:`BitrateError` names
+    its source).
+    """
+    for source, value in _bitrate_sources(bus_cfg, namespace):
+        if value is not None:
+            return RequestedBitrate(checked_bitrate(value, source), source)
+    return RequestedBitrate(None, NOTHING_SET)
+
+
+def _bitrate_sources(
+    bus_cfg: Any, namespace: argparse.Namespace | None
+) -> Iterator[tuple[str, Any]]:
+    """(source, value) from the first to win to the last; python-can's files read only if needed."""
+    cli = bus_kwargs_from(namespace=namespace)
+    if "bitrate" in (getattr(namespace, "bus_kwargs", None) or {}):  # it overrides -b
+        yield "--bus-kwargs bitrate", cli["bitrate"]
+    yield "-b/--bitrate", cli.get("bitrate")
+    timing = cli.get("timing")  # can.BitTiming (bitrate) or can.BitTimingFd (nom_bitrate)
+    yield "--timing", getattr(timing, "nom_bitrate", getattr(timing, "bitrate", None))
+    yield "bus.bitrate", bus_cfg.bitrate
+    if not cli.get("ignore_config"):
+        yield from _python_can_bitrate_sources(bus_cfg.context)
+
+
+def _python_can_bitrate_sources(context: str | None) -> Iterator[tuple[str, Any]]:
+    """python-can's own, in ``can.util.load_config``'s order: ``can.rc``, the environment
+    (``CAN_BITRATE_<context>`` before ``CAN_BITRATE``), the config file (section ``context``
+    before ``default``)."""
+    yield "can.rc", can.rc.get("bitrate")
+    for suffix in ([f"_{context}"] if context else []) + [""]:
+        yield _environment_bitrate(suffix)
+    for section in ([context] if context else []) + ["default"]:
+        yield _file_bitrate(section)
+
+
+def _environment_bitrate(suffix: str) -> tuple[str, Any]:
+    """``CAN_BITRATE<suffix>``, else the ``bitrate`` of the JSON in ``CAN_CONFIG<suffix>``."""
+    try:
+        env = can.util.load_environment_config(suffix[1:] or None)
+        value = env.get("bitrate")
+    except (ValueError, TypeError, AttributeError):
+        raw = os.environ.get(f"CAN_CONFIG{suffix}")
+        raise BitrateError(f"CAN_CONFIG{suffix}", raw, "must be a JSON object") from None
+    if os.environ.get(f"CAN_BITRATE{suffix}"):
+        return f"CAN_BITRATE{suffix}", value
+    return f"CAN_CONFIG{suffix} bitrate", value
+
+
+def _file_bitrate(section: str) -> tuple[str, Any]:
+    """``bitrate`` in ``section`` of python-can's config files (a later file wins, as there)."""
+    found: tuple[str, Any] = (f"python-can config file [{section}] bitrate", None)
+    for path in can.util.CONFIG_FILES:
+        parser = configparser.ConfigParser()
+        parser.optionxform = str  # type: ignore[assignment,method-assign]
+        try:
+            parser.read(os.path.expanduser(path))
+        except configparser.Error as exc:
+            raise BitrateError(path, str(exc), "must be a valid python-can config file") from None
+        if parser.has_option(section, "bitrate"):
+            found = (
+                f"python-can config file {path} [{section}] bitrate",
+                parser[section]["bitrate"],
+            )
+    return found
+
+
+@dataclass(frozen=True)
+class LinkBitrate:
+    """What netlink says of a network interface (``ip -details -json link show DEV``)."""
+
+    kind: str | None  # linkinfo.info_kind: "can" (a controller), "vcan", "vxcan"
+    bitrate: int | None  # linkinfo.info_data.bittiming.bitrate; None: no bit timing reported
+    state: str | None = None  # info_data.state: ERROR-ACTIVE, ERROR-PASSIVE, BUS-OFF, STOPPED
+
+
+def parse_link_bitrate(ip_json: str) -> LinkBitrate:
+    """The bitrate in iproute2's JSON (iplink_can.c: ``linkinfo.info_data.bittiming.bitrate``).
+
+    The kernel reports bit timing only for a controller whose bitrate is set; vcan has none.
+    """
+    links = json.loads(ip_json)
+    if not isinstance(links, list) or len(links) != 1 or not isinstance(links[0], dict):
+        raise ValueError(f"not one link in ip's output: {ip_json[:200]!r}")
+    info = links[0].get("linkinfo") or {}
+    data = info.get("info_data") or {}
+    bitrate = (data.get("bittiming") or {}).get("bitrate")
+    usable = isinstance(bitrate, int) and not isinstance(bitrate, bool) and bitrate > 0
+    return LinkBitrate(info.get("info_kind"), bitrate if usable else None, data.get("state"))
+
+
+def read_link_bitrate(channel: str, *, timeout_s: float = 2.0) -> LinkBitrate:
+    """Netlink through iproute2's ``ip``; raises OSError, ValueError or SubprocessError."""
+    done = subprocess.run(
+        ["ip", "-details", "-json", "link", "show", "dev", channel],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=True,
+    )
+    return parse_link_bitrate(done.stdout)
+
+
+@dataclass(frozen=True)
+class BitrateInEffect:
+    """The bitrate the bus-load check uses and where it came from (shown with the load)."""
+
+    bitrate: int  # bit/s
+    source: str  # "-b/--bitrate", "can0's own (netlink)", "nominal: vcan0 has no bitrate"...
+    nominal: bool = False  # not the bus's own: it has none, or it could not be read
+    warning: str | None = None  # the interface runs at another bitrate than the one asked for
+
+
+def nominal_bitrate(requested: RequestedBitrate, why: str = "") -> BitrateInEffect:
+    """The requested bitrate, or 1 Mbit/s if none, as a nominal figure for a bus without one."""
+    given = f" from {requested.source}" if requested.bitrate is not None else ""
+    source = f"nominal{given}" + (f": {why}" if why else "")
+    return BitrateInEffect(requested.bitrate or NOMINAL_BITRATE, source, nominal=True)
+
+
+def socketcan_bitrate(
+    requested: RequestedBitrate, channel: str, link: LinkBitrate | None, problem: str = ""
+) -> BitrateInEffect:
+    """SocketCAN: the interface's own bitrate wins; python-can's socketcan ignores its argument.
+
+    ``link`` None: netlink could not be read (``problem`` says why).
+    """
+    if link is None:
+        return nominal_bitrate(requested, f"the bitrate of {channel} cannot be read ({problem})")
+    if link.bitrate is None:
+        if link.kind in ("vcan", "vxcan"):
+            return nominal_bitrate(requested, f"{channel} has no bitrate")
+        return nominal_bitrate(
+            requested,
+            f"{channel} reports no bitrate ({link.kind or 'unknown'} link, state "
+            f"{link.state or 'unknown'}; set one: ip link set {channel} type can bitrate B)",
+        )
+    warning = None
+    if requested.bitrate is not None and requested.bitrate != link.bitrate:
+        warning = (
+            f"{requested.source} asks for {requested.bitrate} bit/s but {channel} runs at "
+            f"{link.bitrate} bit/s (python-can's socketcan does not set the bitrate: "
+            f"ip link set {channel} type can bitrate {requested.bitrate}); "
+            f"the bus-load check uses {link.bitrate} bit/s"
+        )
+    return BitrateInEffect(link.bitrate, f"{channel}'s own (netlink)", warning=warning)
+
+
+def bitrate_in_effect(
+    bus: can.BusABC,
+    requested: RequestedBitrate,
+    *,
+    read_link: Callable[[str], LinkBitrate] = read_link_bitrate,
+) -> BitrateInEffect:
+    """The bitrate ``bus`` runs at: SocketCAN's own, else the one passed, else a nominal one."""
+    from can.interfaces.virtual import VirtualBus
+
+    if _is_socketcan(bus):
+        channel = str(getattr(bus, "channel", "") or "")
+        try:
+            link = read_link(channel)
+        except (OSError, ValueError, subprocess.SubprocessError) as exc:
+            return socketcan_bitrate(requested, channel, None, f"{type(exc).__name__}: {exc}")
+        return socketcan_bitrate(requested, channel, link)
+    if isinstance(bus, VirtualBus):
+        return nominal_bitrate(requested, "python-can's virtual bus has no bitrate")
+    if requested.bitrate is not None:
+        return BitrateInEffect(requested.bitrate, requested.source)
+    return nominal_bitrate(
+        requested, f"none set; {type(bus).__name__} runs at its own default, not known here"
     )
 
 

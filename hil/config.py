@@ -89,10 +89,10 @@ class BusConfig:
             "max_length": 256,
         },
     )
-    bitrate: int = field(
-        default=1_000_000,
+    bitrate: int | None = field(
+        default=None,
         metadata={
-            "doc": "nominal bitrate, used for the bus-load check (1 Mbit/s: the CAN maximum)",
+            "doc": "bitrate passed to python-can (CLI -b wins); null: none passed, python-can's CAN_BITRATE or config file or the interface's default. The bus-load check uses the bitrate in effect: SocketCAN's own, else this one (nominal on vcan and virtual; 1 Mbit/s if null)",
             "unit": "bit/s",
             "gt": 0,
             "le": 1_000_000,

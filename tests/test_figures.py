@@ -246,7 +246,7 @@ BUS_LOAD = (
 def test_bus_load(name: str, stable: Sim) -> None:
     f = figures(name, BUS_LOAD)
     cfg = stable.cfg
-    assert cfg.timing.period_s == 1e-3 and cfg.bus.bitrate == 1_000_000
+    assert cfg.timing.period_s == 1e-3 and stable.result.bus_load.bitrate == 1_000_000
     load = stable.result.bus_load  # what `hil sim --json` reports as bus_load
     check("nominal bus load, %", 100 * load.load, f["nominal"])
     check("worst-case bus load, %", 100 * load.load_worst, f["worst"])
