@@ -338,8 +338,11 @@ def parse_link_bitrate(ip_json: str) -> LinkBitrate:
     return LinkBitrate(info.get("info_kind"), bitrate if usable else None, data.get("state"))
 
 
-def read_link_bitrate(channel: str, *, timeout_s: float = 2.0) -> LinkBitrate:
-    """Netlink through iproute2's ``ip``; raises OSError, ValueError or SubprocessError."""
+def read_link_bitrate(channel: str, *, timeout_s: float = 10.0) -> LinkBitrate:
+    """Netlink through iproute2's ``ip``; raises OSError, ValueError or SubprocessError.
+
+    Once per start, so the timeout is generous: ``ip`` took over 2 s in the emulated test VM.
+    """
     done = subprocess.run(
         ["ip", "-details", "-json", "link", "show", "dev", channel],
         capture_output=True,

@@ -55,8 +55,9 @@ from hil.schema import ConfigError
 ROOT = Path(__file__).resolve().parents[1]
 PROTO = Protocol()
 
-#: `ip -details -json link show vcan0` in the test VM (Debian's kernel, iproute2 6.1), as
-#: printed; tests/vcan/test_bitrate_vcan.py parses the live answer the same way
+#: `ip -details -json link show dev vcan0` as printed in the vcan suite's VM (Debian's kernel
+#: 6.1.0, iproute2 6.1.0), captured by tests/vcan/test_bitrate_vcan.py, which prints it and
+#: checks that the live answer parses the same
 VCAN0_IP_JSON = (
     '[{"ifindex":2,"ifname":"vcan0","flags":["NOARP","UP","LOWER_UP"],"mtu":72,'
     '"qdisc":"noqueue","operstate":"UNKNOWN","linkmode":"DEFAULT","group":"default",'
