@@ -316,7 +316,8 @@ def _env(home: Path, **extra: str) -> dict:
     return {**env, "HOME": str(home), **extra}
 
 
-def test_hil_run_refuses_a_bad_can_bitrate(tmp_path: Path) -> None:
+def test_hil_run_refuses_a_bad_can_bitrate_before_opening_a_log(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
     r = _hil(
         "run",
         str(DEFAULT_CONFIG),
@@ -324,11 +325,15 @@ def test_hil_run_refuses_a_bad_can_bitrate(tmp_path: Path) -> None:
         "virtual",
         "-c",
         "ch",
-        "--no-log",
+        "--dry-run",
+        "--log-dir",
+        str(logs),
         env=_env(tmp_path, CAN_BITRATE="abc"),
+        cwd=tmp_path,
     )
     assert r.returncode == 2, r.stderr
     assert "CAN_BITRATE = 'abc'" in r.stderr and "1 to 1000000" in r.stderr
+    assert not logs.exists() and list(tmp_path.iterdir()) == []
 
 
 def test_hil_emulate_refuses_a_bad_config_file_bitrate(tmp_path: Path) -> None:
