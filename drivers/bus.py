@@ -135,7 +135,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     for action in parser._actions:  # python-can's -b takes any int, -5 and 0 included
         if action.dest == "bitrate":
             action.type = _bitrate_option
-            action.help = f"bitrate in bit/s, 1 to {MAX_CLASSIC_BITRATE} (classic CAN)"
+            action.help = (
+                f"bitrate in bit/s, 1 to {MAX_CLASSIC_BITRATE} (classic CAN); SocketCAN "
+                "keeps the interface's own (ip link set CHANNEL type can bitrate B)"
+            )
 
 
 def bus_kwargs_from(
