@@ -64,9 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.bus import BusOpenError, open_bus_from
+    from drivers.bus import BusOpenError, bitrate_in_effect, open_bus_from
     from drivers.protocol import Protocol
-    from hil.daemon.busload import checked_bus_load
+    from hil.daemon.busload import checked_bus_load, checked_requested_bitrate
 
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
@@ -79,16 +79,18 @@ def run(args: argparse.Namespace) -> int:
             "to arm it with `hil ctl arm`",
         )
     duration = daemon_duration(args, cfg, sock)
-    bitrate = getattr(args, "bitrate", None) or cfg.bus.bitrate
+    requested = checked_requested_bitrate(cfg.bus, args)  # a bad one: status 2, nothing opened
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
-    checked_bus_load(cfg, proto, bitrate)
+    checked_bus_load(cfg, proto, requested.bitrate)  # the plan at the bitrate asked for
     instance = check_instance(args.instance or "hil")
     try:  # the bus first: a bus that cannot be opened leaves no log behind
         raw_bus = open_bus_from(cfg.bus, args)
     except BusOpenError as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
-    try:  # one daemon per rig (bus and node), then the log
+    bitrate = bitrate_in_effect(raw_bus, requested)  # SocketCAN's own, or passed, or nominal
+    try:  # the plan at the bitrate in effect, one daemon per rig (bus and node), then the log
+        checked_bus_load(cfg, proto, bitrate)
         lock = RigLock(_lock_key(raw_bus, cfg)).acquire()
         sink = open_log(args, cfg, min(duration, 3600.0), "hil run")
     except BaseException:
@@ -169,6 +171,8 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
             for what in rep.warnings:
                 loop.event("warning", f"realtime: {what}")
         loop.event("info", f"bus: {raw_bus.channel_info}")
+        if bitrate.warning:
+            loop.event("warning", f"bus: {bitrate.warning}")
         try:
             with control_socket(loop, sock, cfg.operation.ctl_group):
                 return loop.run()

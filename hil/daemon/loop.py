@@ -83,7 +83,7 @@ class ControlLoop:
         should_stop: Callable[[], bool] | None = None,
         on_progress: Callable[[int, int], object] | None = None,
         protocol: Protocol | None = None,
-        bitrate: int | None = None,
+        bitrate=None,  # drivers.bus.BitrateInEffect | int | None: the load check's
         answers_synchronously: bool = False,
         rig_profile: RigProfile = HilRigLink,
         armed: bool = False,
