@@ -78,3 +78,39 @@ def test_hil_sim_with_three_foreign_frames_before_every_encoder_misses_nothing()
     assert res.encoder_missing == 0
     assert res.bus["foreign"] == 2 * 300 and res.bus["error_frames"] == 300
     assert rig.emulator.counters()["syncs"] == res.cycles  # the rig saw every SYNC
+
+
+def test_an_error_passive_controller_faults_a_running_loop_at_that_cycle() -> None:
+    """A SocketCAN error frame saying the controller went error-passive (linux/can/error.h:
+    class CAN_ERR_CRTL, data[1] CAN_ERR_CRTL_TX_PASSIVE) reaches the loop before the 50th
+    ENCODER: FAULT in that cycle, with the cause; the error frames before it (no such bit)
+    did not."""
+    from drivers.bus import CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE
+
+    cfg = load_config(DEFAULT_CONFIG)
+    proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
+    clock = SimulatedClock()
+    holder: dict[str, object] = {"n": 0}
+
+    def tamper(msg: can.Message) -> can.Message:
+        rig = holder.get("rig")
+        if rig is not None and msg.arbitration_id == proto.ids[ENCODER]:
+            holder["n"] += 1
+            passive = CAN_ERR_CRTL_TX_PASSIVE if holder["n"] == 50 else 0
+            data = bytes([0, passive, 0, 0, 0, 0, 0, 0])
+            err = can.Message(arbitration_id=CAN_ERR_CRTL, is_error_frame=True, dlc=8, data=data)
+            rig._rig_raw.send(err)
+        return msg
+
+    rig = InProcessRig(cfg, clock, tamper=tamper, protocol=proto)
+    holder["rig"] = rig
+    try:
+        loop = ControlLoop(
+            cfg, rig, clock, duration_s=0.3, protocol=proto, answers_synchronously=True, armed=True
+        )
+        res = loop.run()
+    finally:
+        rig.shutdown()
+    assert res.state == "fault" and "error-passive" in res.reason, res.reason
+    assert res.bus["error_passive"] == 1 and res.bus["error_frames"] >= 50
+    assert res.cycles == 50  # the ENCODER of cycle 49 came behind it: FAULT in that cycle

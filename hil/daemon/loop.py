@@ -37,6 +37,7 @@ import can
 from drivers.protocol import Protocol
 from hil.daemon.busload import checked_bus_load
 from hil.daemon.cycle import (
+    ACTIVE,
     CONTROLLING,
     OFF,
     CommandMode,
@@ -131,6 +132,9 @@ class ControlLoop:
             bus, proto, on_event=self.event, on_frame=on_frame, boot_counter=boot_counter
         )
         self.bus = bus
+        #: drivers.bus.RigBus counts error frames by kind (None: a bus without them)
+        self._bus_stats = getattr(bus, "stats", None)
+        self._passive = 0
         #: a daemon without traces keeps 10 s of timing samples (and histograms), not all
         self.jitter = JitterStats(None if keep_traces else max(1, round(10.0 / self.period_s)))
         self._stats_every = max(1, round(1.0 / cfg.timing.period_s))
@@ -375,6 +379,8 @@ class ControlLoop:
         t_enc = clock.now_ns() if m is not None else None
         if self.rig.reports:
             self._rig_reports()
+        if self._bus_stats is not None and self._bus_stats.get("error_passive", 0) != self._passive:
+            self._bus_error_passive()
         if self.desk is not None and self.desk.pending:
             self.desk.apply(self, n)
         # update
@@ -443,6 +449,15 @@ class ControlLoop:
         if free < LOW_SPACE_BYTES:
             return f"the disk of the log is nearly full: {free / 1e6:.1f} MB free in {Path(path).parent}"
         return None
+
+    def _bus_error_passive(self) -> None:
+        """The CAN controller went error-passive (an error frame): a FAULT while the drive
+        may be enabled (bus-off ends the run: drivers.bus.BusLost)."""
+        self._passive = self._bus_stats.get("error_passive", 0)
+        if self.state in ACTIVE:
+            self._events(self.supervisor.fault("the CAN controller is error-passive (error frame)"))
+        else:
+            self.event("warning", "the CAN controller is error-passive (error frame)")
 
     def _rig_reports(self) -> None:
         """The rig's heartbeats and EMCYs since the last cycle, to the supervisor."""
