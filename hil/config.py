@@ -533,6 +533,24 @@ class LoggingConfig:
             "doc": "where serialisation and disk writes run: a separate process fed through shared memory (keeps the loop's GIL free), or a thread"
         },
     )
+    rotate_bytes: int | None = field(
+        default=None,
+        metadata={
+            "doc": "start the next log file (-partNNN) once the current one has this many bytes on disk (it ends at the next cycle boundary, at most a chunk later); null = no size limit",
+            "unit": "bytes",
+            "ge": 1 << 20,
+            "le": 1 << 50,
+        },
+    )
+    rotate_s: float | None = field(
+        default=None,
+        metadata={
+            "doc": "start the next log file (-partNNN) after this many seconds of writing the current one; null = no time limit",
+            "unit": "s",
+            "ge": 1,
+            "le": 1e7,
+        },
+    )
 
 
 @dataclass(frozen=True)

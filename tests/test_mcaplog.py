@@ -626,12 +626,18 @@ def test_odd_values_never_kill_the_writer(tmp_path: Path) -> None:
     with mcapio.open_sink(tmp_path, FAST) as sink:
         assert sink.put("/hil/cycle", {"seq": 1, "obj": Odd(), "b": b"\x01\x02"})
         assert sink.put("/hil/cycle", {"seq": 2, "big": 1 << 80})
-        assert not sink.put("/hil/cycle", {"seq": 3, "fn": lambda: 0})  # unpicklable: refused
+        fn = lambda: 0  # noqa: E731
+        assert sink.put("/hil/cycle", {"seq": 3, "fn": fn})  # encoded at put: kept as its repr
+        circular: dict = {"seq": 4}
+        circular["self"] = circular
+        assert not sink.put("/hil/cycle", circular)  # no JSON at all: refused and counted
+        assert not sink.put_many([("/hil/cycle", {"seq": 5}, None), ("/hil/cycle", circular, 1)])
     assert mcapio.read_records(sink.path, "/hil/cycle") == [
         {"seq": 1, "obj": "<odd>", "b": [1, 2]},
         {"seq": 2, "big": 1 << 80},
+        {"seq": 3, "fn": repr(fn)},
     ]
-    assert sink.dropped == 1
+    assert sink.dropped == 3  # the circular record, and both of the batch (all or none)
 
 
 def test_frames_false_keeps_can_frames_out_of_the_log(tmp_path: Path) -> None:

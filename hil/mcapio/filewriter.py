@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import IO, Any
 
 from hil.mcapio import schemas
-from hil.mcapio.mcapwriter import LeanWriter
+from hil.mcapio.mcapwriter import ZSTD_LEVEL, LeanWriter
 
 PROFILE = ""  # plain JSON/jsonschema file, no ROS profile
 LIBRARY = "hil-fo mcaplog"
@@ -37,9 +37,12 @@ class McapFile:
         flush_interval_s: float = 0.5,
         chunk_size: int = CHUNK_SIZE_BYTES,
         metadata: dict[str, dict[str, str]] | None = None,
+        zstd_level: int = ZSTD_LEVEL,
     ) -> None:
         self._stream = stream
-        self._writer = LeanWriter(stream, chunk_size=chunk_size, compression=compression)
+        self._writer = LeanWriter(
+            stream, chunk_size=chunk_size, compression=compression, zstd_level=zstd_level
+        )
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
         self.flush_interval_s = flush_interval_s
@@ -126,6 +129,10 @@ class McapFile:
         self._writer.finish()
         self._final_bytes = self._writer.tell()
         self.finished = True
+
+    def close_stream(self) -> None:
+        """Close the underlying stream (after :meth:`finish`; idempotent)."""
+        self._stream.close()
 
     def tell(self) -> int:
         """Bytes written so far (the file's size once finished, even after its stream closed)."""

@@ -41,11 +41,15 @@ _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel, entries byte length
 
 
-def _compressor(name: str):
+#: zstd level of the chunks (zstandard's default; bench/bench_writer.py measures 1 and 3)
+ZSTD_LEVEL = 3
+
+
+def _compressor(name: str, zstd_level: int = ZSTD_LEVEL):
     if name == "zstd":
         import zstandard
 
-        return zstandard.ZstdCompressor().compress
+        return zstandard.ZstdCompressor(level=zstd_level).compress
     if name == "lz4":
         import lz4.frame
 
@@ -58,10 +62,17 @@ def _compressor(name: str):
 class LeanWriter:
     """Writes a chunked, indexed MCAP with a summary, like ``mcap.writer.Writer``."""
 
-    def __init__(self, stream: IO[bytes], *, chunk_size: int, compression: str = "zstd") -> None:
+    def __init__(
+        self,
+        stream: IO[bytes],
+        *,
+        chunk_size: int,
+        compression: str = "zstd",
+        zstd_level: int = ZSTD_LEVEL,
+    ) -> None:
         self._stream = stream
         self._chunk_size = chunk_size
-        self._compress = _compressor(compression)
+        self._compress = _compressor(compression, zstd_level)
         self._compression = "" if self._compress is None else compression
         self._pos = 0
         self._schemas: list[Schema] = []

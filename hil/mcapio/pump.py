@@ -1,8 +1,10 @@
 """The writer's loop, shared by the writer process and the writer thread.
 
-Takes queued ``(topic, log_time_ns, record)`` items, writes them through :class:`McapFile`,
-closes a chunk at least every ``flush_interval_s``, and turns the producer's drop counter
-into a /hil/events warning (never silent).
+Takes queued ``(topic, log_time_ns, record)`` items (``record`` a dict, or its JSON bytes
+when the producer already encoded it), writes them through :class:`McapFile`, closes a
+chunk at least every ``flush_interval_s``, turns the producer's drop counter into a
+/hil/events warning (never silent), and rotates to the next part file between frames
+(:mod:`hil.mcapio.parts`).
 """
 
 from __future__ import annotations
@@ -10,18 +12,35 @@ from __future__ import annotations
 import struct
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from hil.mcapio import schemas
 from hil.mcapio.filewriter import McapFile
-from hil.mcapio.topics import EVENTS
+from hil.mcapio.parts import FileSpec, Rotation, create_part
+from hil.mcapio.topics import CONFIG, EVENTS
 
 EVENT_NAME = "hil.mcapio"
 
 
 class Pump:
-    """Moves items from a queue into ``mf``; ``dropped`` reads the producer's drop counter."""
+    """Moves items from a queue into ``mf``; ``dropped`` reads the producer's drop counter.
 
-    def __init__(self, mf: McapFile, dropped: Callable[[], int]) -> None:
+    With ``rotation`` (and the ``spec`` every part is opened with), :meth:`handle_frame`
+    starts the next part when the current one reached a limit; ``on_part(n)`` is told each
+    time a part is opened (the writer process publishes it for the producer).
+    """
+
+    def __init__(
+        self,
+        mf: McapFile,
+        dropped: Callable[[], int],
+        *,
+        rotation: Rotation | None = None,
+        spec: FileSpec | None = None,
+        on_part: Callable[[int], None] | None = None,
+    ) -> None:
+        if rotation is not None and spec is None:
+            raise ValueError("rotation needs the FileSpec every part is opened with")
         self.mf = mf
         self._dropped = dropped
         self.reported_dropped = 0
@@ -29,12 +48,48 @@ class Pump:
         self.written = 0
         self.handled = 0  # queue items taken (written, or reported as bad records)
         self.bad_records = 0  # records that could not be serialised (reported as events)
+        self.rotation = rotation
+        self._spec = spec
+        self._on_part = on_part
+        self._closed_counts: dict[str, int] = {}  # records per topic in finished parts
+        self._part_written = 0  # records written into the current part
+        self._config_json = ""  # the latest /hil/config record, for the next part's metadata
+        if on_part is not None:
+            on_part(1)
+
+    @property
+    def paths(self) -> list[Path]:
+        """Every part opened so far (empty without rotation: the caller knows its one file)."""
+        return list(self.rotation.paths) if self.rotation is not None else []
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Records written per topic, over every part."""
+        out = dict(self._closed_counts)
+        for topic, n in self.mf.counts.items():
+            out[topic] = out.get(topic, 0) + n
+        return out
+
+    def handle_frame(self, items: list) -> None:
+        """Write one frame's items, then start the next part if this one is due."""
+        for item in items:
+            self.handle(item)
+        rot = self.rotation
+        if rot is not None and rot.due(self.mf.tell()):
+            self.rotate()
 
     def handle(self, item: object) -> None:
         self.handled += 1
         try:
             topic, log_time_ns, record = item  # type: ignore[misc]
-            self.mf.write(topic, record, log_time_ns)
+            if type(record) is bytes:  # encoded by the producer
+                self.mf.write_encoded(topic, record, log_time_ns)
+            else:
+                self.mf.write(topic, record, log_time_ns)
+            if topic == CONFIG and self.rotation is not None:
+                self._config_json = (
+                    record.decode() if type(record) is bytes else schemas.encode(record).decode()
+                )
         except (TypeError, ValueError, OverflowError, struct.error) as exc:
             self.bad_records += 1
             t = time.time_ns()
@@ -50,6 +105,49 @@ class Pump:
             )
             return
         self.written += 1
+        self._part_written += 1
+
+    def rotate(self) -> Path:
+        """Open the next part (on disk first), then finish the current one; the new path."""
+        rot, spec = self.rotation, self._spec
+        assert rot is not None and spec is not None
+        path = rot.next_path()
+        stream = create_part(path)
+        old, old_written, old_index = self.mf, self._part_written, rot.index
+        rot.started(path)
+        try:
+            mf = spec.open(stream, rot.part_record(self._config_json))
+        except BaseException:
+            stream.close()
+            raise
+        mf.on_flush = old.on_flush
+        if self._on_part is not None:
+            self._on_part(len(rot.paths))
+        self.mf = mf
+        self._part_written = 0
+        # the old part: everything it holds is written; its close record names the next
+        for topic, n in old.counts.items():
+            self._closed_counts[topic] = self._closed_counts.get(topic, 0) + n
+        extra = {"close_reason": "rotated", "part": old_index, "next": path.name}
+        self._finish_file(old, old_written, extra)
+        return path
+
+    def _finish_file(self, mf: McapFile, written: int, extra: dict) -> dict:
+        """The file's hil.log_close record (its own counts), summary, footer; its stream closed."""
+        summary = {
+            "records_written": written,
+            "dropped": self._dropped(),
+            "bad_records": self.bad_records,
+            "counts": dict(mf.counts),
+            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **extra,
+        }
+        mf.add_metadata("hil.log_close", summary)
+        mf.finish()
+        mf.close_stream()
+        if mf.on_flush is not None:
+            mf.on_flush()
+        return summary
 
     def report_drops(self, force: bool = False) -> None:
         """A warning event when the drop counter moved (at most once per flush interval)."""
@@ -96,17 +194,30 @@ class Pump:
         self.mf.maybe_flush()
 
     def finish(self, extra: dict | None = None) -> dict:
-        """Final drop report, closing metadata, summary; returns what was written."""
+        """Final drop report, the last file's closing metadata and summary, its stream
+        closed; returns what was written over every part."""
         self.report_drops(force=True)
+        mf = self.mf
+        last = dict(extra or {})
+        if self.rotation is not None:
+            last["part"] = self.rotation.index
+        self._finish_file(mf, self._part_written, last)
         summary = {
             "records_written": self.written,
             "dropped": self._dropped(),
             "bad_records": self.bad_records,
-            "counts": dict(self.mf.counts),
-            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "counts": self.counts,
             **(extra or {}),
+            "bytes": mf.tell(),
         }
-        self.mf.add_metadata("hil.log_close", summary)
-        self.mf.finish()
-        summary["bytes"] = self.mf.tell()
+        if self.rotation is not None:
+            summary["parts"] = [str(p) for p in self.rotation.paths]
+            summary["bytes"] = sum(_size(p) for p in self.rotation.paths[:-1]) + mf.tell()
         return summary
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0

@@ -1,17 +1,18 @@
 """A single-producer single-consumer byte ring in shared memory (a memfd both processes map).
 
-The control thread's ``put`` is a ``pickle.dumps`` (measured faster than ``marshal`` for a
-25-field dict, and exact for numpy scalars), a CRC and two memory copies: no system
-call, no lock, no waiting. A full ring refuses the record and counts a drop. Each record is
-framed as ``<u32 length><u32 crc32>`` + payload; the consumer accepts a record only when
-its CRC matches, so a record whose bytes are not yet visible to the other core (weakly
-ordered CPUs) is simply read again a moment later instead of being misread.
+A frame is one ``pickle.dumps`` of a *list* of items (one record, or all of a control
+cycle's records handed off at once), a CRC and two memory copies: no system call, no
+waiting. A full ring refuses the whole frame and counts a drop per item. Each frame is
+``<u32 length><u32 crc32>`` + payload; the consumer accepts a frame only when its CRC
+matches, so a frame whose bytes are not yet visible to the other core (weakly ordered
+CPUs) is simply read again a moment later instead of being misread. Counters
+(``max_records``, written, read, dropped, durable) count items, not frames.
 
 One consumer (the writer process); producers are the threads of one process, which take
 turns through a lock held only for the copy (uncontended: about 0.1 us).
 
 Layout: producer counters at offset 0 (write_pos, write_count, dropped), consumer counters
-on their own cache line at 64 (read_pos, read_count, durable), data from 128. ``durable``
+on their own cache line at 64 (read_pos, read_count, durable, parts), data from 128. ``durable``
 is how many records the consumer has written to the kernel (its flushes): after the
 consumer died, ``write_count - durable`` records were accepted and are not in the file.
 
@@ -38,9 +39,9 @@ _CONSUMER = struct.Struct("<QQ")  # read_pos, read_count
 _OFF_DROPPED = 16
 _OFF_CONSUMER = 64
 _OFF_DURABLE = 80  # records the consumer has handed to the kernel (written at each flush)
+_OFF_PARTS = 88  # log files the consumer has opened (rotation), so a killed one's are known
 _PROTOCOL = 5
 _dumps = pickle.dumps
-_time_ns = time.time_ns
 
 
 def create_memfd(capacity: int) -> int:
@@ -75,60 +76,47 @@ class Ring:
     # --- producer ----------------------------------------------------------------------
     def put(self, item: object) -> bool:
         """Queue ``item`` (pickled); False (and a counted drop) when full or unpicklable."""
+        return self.put_many([item])
+
+    def put_many(self, items: list) -> bool:
+        """Queue every item of ``items`` in one frame, or none (each counted as a drop)."""
         try:
-            payload = _dumps(item, _PROTOCOL)
+            payload = _dumps(items, _PROTOCOL)
         except Exception:  # a log record must never raise into the control loop
-            self._count_drop()
+            self.count_drops(len(items))
             return False
-        return self._push(payload)
+        return self.push(payload, len(items))
 
-    def put_record(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
-        """``put((topic, log_time_ns or now, record))`` without the caller's extra call level."""
-        try:
-            payload = _dumps(
-                (topic, _time_ns() if log_time_ns is None else log_time_ns, record), _PROTOCOL
-            )
-        except Exception:
-            self._count_drop()
-            return False
-        return self._push(payload)
+    def push(self, payload: bytes, n_items: int) -> bool:
+        """Queue a frame the caller pickled (a list of ``n_items`` items); False when full."""
+        with self._lock:  # producers in several threads of one process take turns here
+            return self._push_locked(payload, n_items, True)
 
-    def put_record_wait(
-        self, topic: str, record: dict, log_time_ns: int | None, timeout_s: float | None
-    ) -> bool:
-        """Like :meth:`put_record`, but wait (polling) for space instead of dropping: for
-        producers that are not real-time (lockstep sims, offline tools). False on timeout."""
-        try:
-            payload = _dumps(
-                (topic, _time_ns() if log_time_ns is None else log_time_ns, record), _PROTOCOL
-            )
-        except Exception:
-            self._count_drop()
-            return False
-        if len(payload) + 8 > self.capacity or not self.max_records:  # too big, or refused
-            self._count_drop()
+    def push_wait(self, payload: bytes, n_items: int, timeout_s: float | None) -> bool:
+        """Like :meth:`push`, but wait (polling) for space instead of dropping: for producers
+        that are not real-time (lockstep sims, offline tools). False on timeout."""
+        if len(payload) + 8 > self.capacity or n_items > self.max_records:  # never fits
+            self.count_drops(n_items)
             return False
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while not self._push(payload, count_drop=False):
+        while True:
+            with self._lock:
+                if self._push_locked(payload, n_items, False):
+                    return True
             if not self.max_records or (deadline is not None and time.monotonic() >= deadline):
-                self._count_drop()
+                self.count_drops(n_items)
                 return False
             time.sleep(0.0005)
-        return True
 
-    def _push(self, payload: bytes, count_drop: bool = True) -> bool:
-        with self._lock:  # producers in several threads of one process take turns here
-            return self._push_locked(payload, count_drop)
-
-    def _push_locked(self, payload: bytes, count_drop: bool) -> bool:
+    def _push_locked(self, payload: bytes, n_items: int, count_drop: bool) -> bool:
         n = len(payload)
         size = n + 8
         buf = self._buf
         rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
         wpos = self._wpos
-        if wpos + size - rpos > self.capacity or self._wcount - rcount >= self.max_records:
+        if wpos + size - rpos > self.capacity or self._wcount + n_items - rcount > self.max_records:
             if count_drop:
-                self._count_drop_locked()
+                self._count_drop_locked(n_items)
             return False
         cap = self.capacity
         start = wpos % cap
@@ -143,21 +131,22 @@ class Ring:
             data[start:cap] = frame[:first]
             data[: size - first] = frame[first:]
         self._wpos = wpos + size
-        self._wcount += 1
+        self._wcount += n_items
         _PRODUCER.pack_into(buf, 0, self._wpos, self._wcount, self._dropped)
         return True
 
-    def _count_drop(self) -> None:
+    def count_drops(self, n: int = 1) -> None:
+        """Count ``n`` records the producer refused before they reached the ring."""
         with self._lock:
-            self._count_drop_locked()
+            self._count_drop_locked(n)
 
-    def _count_drop_locked(self) -> None:
-        self._dropped += 1
+    def _count_drop_locked(self, n: int) -> None:
+        self._dropped += n
         _U64.pack_into(self._buf, _OFF_DROPPED, self._dropped)
 
     def refuse(self) -> None:
         """Refuse (and count as dropped) every later put: the consumer is gone."""
-        self.max_records = 0  # the full-ring test ``wcount - rcount >= max_records`` holds
+        self.max_records = 0  # the full-ring test ``wcount + n - rcount > max_records`` holds
 
     @property
     def dropped(self) -> int:
@@ -177,6 +166,15 @@ class Ring:
         """Consumer: the first ``n`` records taken are in the file (called after a flush)."""
         _U64.pack_into(self._buf, _OFF_DURABLE, n)
 
+    @property
+    def parts(self) -> int:
+        """Log files the consumer has opened so far (1 without rotation; 0 before the first)."""
+        return _U64.unpack_from(self._buf, _OFF_PARTS)[0]
+
+    def set_parts(self, n: int) -> None:
+        """Consumer: ``n`` log files opened (published before writing into the n-th)."""
+        _U64.pack_into(self._buf, _OFF_PARTS, n)
+
     def depth(self) -> int:
         """Records queued and not yet taken by the consumer."""
         wcount = _PRODUCER.unpack_from(self._buf, 0)[1]
@@ -184,13 +182,23 @@ class Ring:
 
     # --- consumer ----------------------------------------------------------------------
     def drain(self, handle: Callable[[object], None], limit: int = 4096) -> int:
-        """Hand up to ``limit`` queued items to ``handle`` in order; the number handled."""
+        """Hand queued items to ``handle`` one by one, in order; the number handled."""
+
+        def each(items: list) -> None:
+            for item in items:
+                handle(item)
+
+        return self.drain_frames(each, limit)
+
+    def drain_frames(self, handle_frame: Callable[[list], None], limit: int = 4096) -> int:
+        """Hand queued frames (lists of items) to ``handle_frame`` in order until at least
+        ``limit`` items were handled (a frame is never split); the number of items."""
         buf = self._buf
         data = self._data
         cap = self.capacity
         wpos = _PRODUCER.unpack_from(buf, 0)[0]
         rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
-        done = 0
+        done = frames = 0
         while rpos < wpos and done < limit:
             start = rpos % cap
             if start + 8 <= cap:
@@ -206,13 +214,14 @@ class Ring:
             )
             if zlib.crc32(payload) != crc:
                 break  # bytes not visible yet: read again on the next drain
-            item = pickle.loads(payload)
+            items = pickle.loads(payload)
             rpos += n + 8
-            rcount += 1
-            done += 1
-            if not done & 63:  # free the space in batches, not per record
+            rcount += len(items)
+            done += len(items)
+            frames += 1
+            if not frames & 63:  # free the space in batches, not per frame
                 _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
-            handle(item)
+            handle_frame(items)
         _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
         return done
 

@@ -301,8 +301,29 @@ def _to_plain(value: Any) -> Any:
     return value
 
 
+try:  # 5-10x faster than the stdlib's C encoder for these records (bench/bench_writer.py)
+    from orjson import dumps as _ORJSON
+except ImportError:  # not installed: the stdlib path below does everything
+    _ORJSON = None
+
+
 def encode(record: dict) -> bytes:
-    """Record -> compact UTF-8 JSON; NaN/inf become null and are named in ``nonfinite``."""
+    """Record -> compact UTF-8 JSON; NaN/inf become null and are named in ``nonfinite``.
+
+    Fast path: orjson, which writes NaN/inf as a bare ``null``. Its output is kept only when
+    it holds no more ``null`` tokens than the record has top-level None values: each such
+    None gives exactly one, so any NaN/inf (or nested None, or "null" inside a string) makes
+    the count differ and the record takes the exact stdlib path instead. Types orjson
+    refuses (numpy scalars, bytes, integers beyond 64 bits, non-str keys) take it too.
+    """
+    if _ORJSON is not None:
+        try:
+            data = _ORJSON(record)
+        except TypeError:
+            pass
+        else:
+            if b"null" not in data or data.count(b"null") == list(record.values()).count(None):
+                return data
     try:
         return _ENCODE(record).encode()
     except (ValueError, TypeError):

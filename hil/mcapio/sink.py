@@ -2,14 +2,18 @@
 
 ``open_sink(path_or_dir, logging_cfg)`` returns a :class:`Sink`; ``sink.put(topic, record)``
 is bounded and non-blocking (a full queue counts a drop and returns False at once);
-``sink.close()`` drains and finalises (idempotent). Serialisation and disk writes happen in
-a separate writer process fed through a shared-memory ring (``writer: process``, the
-default), because a busy second thread in the loop's process delays a 1 kHz loop through
-the GIL; ``writer: thread`` keeps them in a thread of this process (measured worse, see
-bench/bench_mcaplog.py).
+``sink.put_many([(topic, record, log_time_ns), ...])`` hands off all of a control cycle's
+records at once (all or none); ``sink.close()`` drains and finalises (idempotent). Disk
+writes and compression happen in a separate writer process fed through a shared-memory
+ring (``writer: process``, the default), because a busy second thread in the loop's
+process delays a 1 kHz loop through the GIL; ``writer: thread`` keeps them in a thread of
+this process (measured worse, see bench/bench_mcaplog.py).
 
-A record is a JSON-able dict (numpy scalars are accepted); the sink copies it at ``put``
-(process writer) or keeps it until written (thread writer): do not mutate it after ``put``.
+The process writer's hand-off encodes each record to JSON (orjson, :func:`schemas.encode`)
+in the caller's thread, which costs less than pickling the dict did (bench/bench_writer.py),
+and the writer then only frames, compresses and writes bytes. A record is a JSON-able dict
+(numpy scalars are accepted); the sink copies it at ``put`` (process writer) or keeps it
+until written (thread writer): do not mutate it after ``put``.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import functools
 import json
 import logging
 import os
+import pickle
 import select
 import shutil
 import signal
@@ -35,11 +40,18 @@ from typing import TYPE_CHECKING, Any
 
 from hil.mcapio import schemas
 from hil.mcapio.meta import PROJECT_DIR, run_metadata
+from hil.mcapio.parts import FileSpec, first_part_name, part_path, rotation_for
 from hil.mcapio.ring import Ring, create_memfd
 from hil.mcapio.topics import EVENTS, FRAME_TOPICS
 
 if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+
     from hil.config import LoggingConfig
+    from hil.mcapio.pump import Pump
+
+#: one record handed to :meth:`Sink.put_many`: (topic, record, log_time_ns or None for now)
+Item = tuple[str, dict, "int | None"]
 
 log = logging.getLogger("hil.mcapio")
 
@@ -71,6 +83,12 @@ class SinkResult:
     error: str = ""  # why the log is incomplete ("" when complete)
     writer_cpu_s: float = 0.0  # CPU time the writer process or thread used (0: not measured)
     lost: int = 0  # records accepted by put that are not in the file (counted in dropped too)
+    #: every file of the run in order (one without rotation; see hil.mcapio.parts)
+    parts: list[Path] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.parts and self.path is not None:
+            self.parts = [self.path]
 
     @property
     def reason(self) -> str:
@@ -88,6 +106,16 @@ class Sink:
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         """Queue ``record`` for ``topic``; ``log_time_ns`` defaults to now (epoch ns)."""
         raise NotImplementedError
+
+    def put_many(self, items: Sequence[Item]) -> bool:
+        """Queue every ``(topic, record, log_time_ns)`` of ``items`` (a cycle's records) in one
+        hand-off, or none: False when they do not all fit, each refused record counted as a
+        drop. Non-blocking like :meth:`put`; the records stay together in one log file."""
+        raise NotImplementedError
+
+    def put_many_wait(self, items: Sequence[Item], timeout_s: float | None = None) -> bool:
+        """:meth:`put_many` that waits while the queue is full (see :meth:`put_wait`)."""
+        return self.put_many(items)
 
     @property
     def dropped(self) -> int:
@@ -129,6 +157,9 @@ class NullSink(Sink):
     logs_frames = False
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        return True
+
+    def put_many(self, items: Sequence[Item]) -> bool:
         return True
 
     @property
@@ -178,7 +209,11 @@ class ProcessSink(Sink):
             "metadata": _str_values(metadata or {}),
             "run_metadata": run_metadata(),
             "term_grace_s": term_grace_s,
+            "path": str(path),
+            "rotate_bytes": getattr(cfg, "rotate_bytes", None),
+            "rotate_s": getattr(cfg, "rotate_s", None),
         }
+        self._rotating = args["rotate_bytes"] is not None or args["rotate_s"] is not None
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
             p for p in (str(PROJECT_DIR), env.get("PYTHONPATH", "")) if p
@@ -215,7 +250,7 @@ class ProcessSink(Sink):
                 if path.stat().st_size == 0:
                     path.unlink()
             raise
-        self.put = self._ring.put_record  # type: ignore[method-assign]
+        self.put, self.put_many, self._frame = _producer(self._ring)  # type: ignore[method-assign]
         os.register_at_fork(after_in_child=functools.partial(_detach_in_child, weakref.ref(self)))
         self._watcher = _start_watcher(self._proc.pid, weakref.ref(self))
 
@@ -243,9 +278,15 @@ class ProcessSink(Sink):
     ) -> bool:
         if self._result is not None:
             return self.put(topic, record, log_time_ns)
+        return self.put_many_wait([(topic, record, log_time_ns)], timeout_s)
+
+    def put_many_wait(self, items: Sequence[Item], timeout_s: float | None = None) -> bool:
+        if self._result is not None:
+            return self.put_many(items)
         if timeout_s is None and not self.writer_alive():
             timeout_s = 0.0  # nobody will ever make space
-        return self._ring.put_record_wait(topic, record, log_time_ns, timeout_s)
+        payload = self._frame(items)
+        return payload is not None and self._ring.push_wait(payload, len(items), timeout_s)
 
     def _wait_line(self, timeout_s: float, what: str) -> dict:
         deadline = time.monotonic() + timeout_s
@@ -268,6 +309,10 @@ class ProcessSink(Sink):
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         self._late_drops += 1  # only reached after close()
         return False
+
+    def put_many(self, items: Sequence[Item]) -> bool:
+        self._late_drops += len(items)  # only reached after close()
+        return not items
 
     @property
     def dropped(self) -> int:
@@ -292,7 +337,7 @@ class ProcessSink(Sink):
         gone_before = self._gone or self._proc.poll() is not None
         self._closing = True
         self._closed = True
-        del self.put  # back to the class's put: counts late drops
+        del self.put, self.put_many  # back to the class's: count late drops
         error = ""
         summary: dict = {}
         with contextlib.suppress(OSError):  # a writer that finished on its own (SIGTERM)
@@ -325,6 +370,7 @@ class ProcessSink(Sink):
                 f"MCAP writer process ended before the run did ({how}, {reason}); "
                 f"{lost} records put after it were lost"
             )
+        parts = self._parts(summary, ring.parts)
         self._sock.close()
         ring.close()
         self._result = SinkResult(
@@ -337,10 +383,44 @@ class ProcessSink(Sink):
             error=error,
             writer_cpu_s=summary.get("writer_cpu_s", 0.0),
             lost=lost,
+            parts=parts,
         )
         if error:
             log.warning("MCAP log %s is unfinished (%s); `hil log recover` it", self.path, error)
         return self._result
+
+    def _parts(self, summary: dict, opened: int) -> list[Path]:
+        """The run's files: from the writer's summary, or (it died) the count it published."""
+        if not self._rotating or self.path is None:
+            return [self.path] if self.path is not None else []
+        if summary.get("parts"):
+            return [Path(p) for p in summary["parts"]]
+        return [part_path(self.path, k) for k in range(max(1, opened))]
+
+
+def _producer(ring: Ring):
+    """``put``, ``put_many`` and ``frame`` bound to ``ring``: each record JSON-encoded here,
+    in the caller's thread, and every call's records in one frame (one CRC, one copy).
+    ``frame(items)`` is that frame's payload, or None (each record counted as a drop)."""
+    push, count_drops = ring.push, ring.count_drops
+    encode, dumps, time_ns = schemas.encode, pickle.dumps, time.time_ns
+
+    def put(topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        return put_many(((topic, record, log_time_ns),))
+
+    def frame(items: Sequence[Item]) -> bytes | None:
+        now = time_ns()
+        try:
+            return dumps([(tp, now if t is None else t, encode(r)) for tp, r, t in items], 5)
+        except Exception:  # a log record must never raise into the control loop
+            count_drops(len(items))
+            return None
+
+    def put_many(items: Sequence[Item]) -> bool:
+        payload = frame(items)
+        return payload is not None and push(payload, len(items))
+
+    return put, put_many, frame
 
 
 def _exit_how(code: int | None) -> str:
@@ -395,34 +475,41 @@ def _detach_in_child(ref: weakref.ref) -> None:
     sink._sock.close()
     sink._result = SinkResult(sink.path, False, error="forked child: not the producer")
     if "put" in sink.__dict__:
-        del sink.put
+        del sink.put, sink.put_many
 
 
 class ThreadSink(Sink):
-    """Writer in a thread of this process (simpler; its serialisation competes for the GIL)."""
+    """Writer in a thread of this process (simpler; its serialisation competes for the GIL).
+
+    The queue holds frames (each ``put``'s or ``put_many``'s records, as lists); its depth
+    in records is ``_in - _out``, each counter written by one thread only.
+    """
 
     def __init__(self, path: Path, file_fd: int, cfg: LoggingConfig, metadata: dict | None) -> None:
-        from hil.mcapio.pump import Pump
-
         self.path = path
         self._maxlen = cfg.queue_size
         self._queue: collections.deque = collections.deque()
+        self._in = self._out = 0  # records queued (producer) and taken (writer thread)
         self._dropped = 0
         self._stop = threading.Event()
         self._error = ""
         self._cpu_s = self._cpu0 = 0.0
         self._result: SinkResult | None = None
-        self._stream, self._mf = _open_in_process(file_fd, cfg, metadata, "thread")
-        self._pump = Pump(self._mf, lambda: self._dropped)
+        self._pump = _open_in_process(path, file_fd, cfg, metadata, "thread", lambda: self._dropped)
         self._thread = threading.Thread(target=self._run, name="hil-mcaplog", daemon=True)
         self._thread.start()
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
-        q = self._queue
-        if len(q) >= self._maxlen or self._result is not None:
-            self._dropped += 1
+        return self.put_many(((topic, record, log_time_ns),))
+
+    def put_many(self, items: Sequence[Item]) -> bool:
+        k = len(items)
+        if self._in + k - self._out > self._maxlen or self._result is not None:
+            self._dropped += k
             return False
-        q.append((topic, time.time_ns() if log_time_ns is None else log_time_ns, record))
+        now = time.time_ns()
+        self._queue.append([(tp, now if t is None else t, r) for tp, r, t in items])
+        self._in += k
         return True
 
     @property
@@ -431,7 +518,7 @@ class ThreadSink(Sink):
 
     @property
     def queued(self) -> int:
-        return len(self._queue)
+        return self._in - self._out
 
     def put_wait(
         self,
@@ -440,12 +527,20 @@ class ThreadSink(Sink):
         log_time_ns: int | None = None,
         timeout_s: float | None = None,
     ) -> bool:
+        return self.put_many_wait(((topic, record, log_time_ns),), timeout_s)
+
+    def put_many_wait(self, items: Sequence[Item], timeout_s: float | None = None) -> bool:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while len(self._queue) >= self._maxlen and self._result is None and self._thread.is_alive():
+        k = len(items)
+        while (
+            self._in + k - self._out > self._maxlen
+            and self._result is None
+            and self._thread.is_alive()
+        ):
             if deadline is not None and time.monotonic() >= deadline:
                 break
             time.sleep(0.0005)
-        return self.put(topic, record, log_time_ns)
+        return self.put_many(items)
 
     def _run(self) -> None:
         with contextlib.suppress(AttributeError, OSError):  # this thread only (tid 0)
@@ -465,8 +560,10 @@ class ThreadSink(Sink):
         while True:
             n = 0
             while q and n < 4096:
-                pump.handle(q.popleft())
-                n += 1
+                items = q.popleft()
+                pump.handle_frame(items)
+                self._out += len(items)
+                n += len(items)
             pump.idle()
             if not n:
                 if self._stop.is_set() and not q:
@@ -486,10 +583,10 @@ class ThreadSink(Sink):
             except Exception as exc:
                 self._error = f"{type(exc).__name__}: {exc}"
         try:
-            self._stream.close()
+            self._pump.mf.close_stream()
         except OSError as exc:
             self._error = self._error or f"{type(exc).__name__}: {exc}"
-        lost = len(self._queue)  # queued and never written (the thread failed)
+        lost = self._in - self._out  # queued and never written (the thread failed)
         if self._error:
             self._error += f"; {lost} queued records lost"
         self._result = SinkResult(
@@ -498,10 +595,11 @@ class ThreadSink(Sink):
             records_written=summary.get("records_written", self._pump.written),
             dropped=self._dropped + lost,
             lost=lost,
-            counts=summary.get("counts", dict(self._mf.counts)),
+            counts=summary.get("counts", self._pump.counts),
             bytes=summary.get("bytes", 0),
             error=self._error,
             writer_cpu_s=self._cpu_s,
+            parts=self._pump.paths,
         )
         if self._error:
             log.warning(
@@ -517,17 +615,18 @@ class InlineSink(Sink):
     """Serialise and write in the caller's thread: the benchmark's baseline, and offline tools."""
 
     def __init__(self, path: Path, file_fd: int, cfg: LoggingConfig, metadata: dict | None) -> None:
-        from hil.mcapio.pump import Pump
-
         self.path = path
-        self._stream, self._mf = _open_in_process(file_fd, cfg, metadata, "inline")
-        self._pump = Pump(self._mf, lambda: 0)
+        self._pump = _open_in_process(path, file_fd, cfg, metadata, "inline", lambda: 0)
         self._result: SinkResult | None = None
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
+        return self.put_many(((topic, record, log_time_ns),))
+
+    def put_many(self, items: Sequence[Item]) -> bool:
         if self._result is not None:
             return False
-        self._pump.handle((topic, time.time_ns() if log_time_ns is None else log_time_ns, record))
+        now = time.time_ns()
+        self._pump.handle_frame([(tp, now if t is None else t, r) for tp, r, t in items])
         return True
 
     @property
@@ -537,7 +636,6 @@ class InlineSink(Sink):
     def close(self) -> SinkResult:
         if self._result is None:
             summary = self._pump.finish({"close_reason": "close"})
-            self._stream.close()
             self._result = SinkResult(
                 self.path,
                 True,
@@ -545,6 +643,7 @@ class InlineSink(Sink):
                 0,
                 summary["counts"],
                 summary["bytes"],
+                parts=self._pump.paths,
             )
         return self._result
 
@@ -566,6 +665,13 @@ class NoFramesSink(Sink):
         if topic in FRAME_TOPICS:
             return True
         return self._put(topic, record, log_time_ns)
+
+    def put_many(self, items: Sequence[Item]) -> bool:
+        return self._inner.put_many([it for it in items if it[0] not in FRAME_TOPICS])
+
+    def put_many_wait(self, items: Sequence[Item], timeout_s: float | None = None) -> bool:
+        kept = [it for it in items if it[0] not in FRAME_TOPICS]
+        return self._inner.put_many_wait(kept, timeout_s)
 
     @property
     def dropped(self) -> int:
@@ -604,16 +710,21 @@ def log_file_name(run_name: str | None, when_ns: int | None = None) -> str:
     return f"{safe}_{stamp}.{(t // 1000) % 1_000_000:06d}Z.mcap"
 
 
-def create_log_file(path_or_dir: str | Path, run_name: str | None) -> tuple[Path, int]:
+def create_log_file(
+    path_or_dir: str | Path, run_name: str | None, *, rotated: bool = False
+) -> tuple[Path, int]:
     """Create the run's file exclusively (never overwrite); returns its path and an open fd.
 
     A path ending in ``.mcap`` is used as given (and refused if it exists); anything else is
-    a folder (created) in which a fresh name is chosen.
+    a folder (created) in which a fresh name is chosen. ``rotated``: the name of the first
+    part, ``...-part000.mcap`` (:mod:`hil.mcapio.parts`).
     """
     from hil.schema import ConfigError
 
     target = Path(path_or_dir)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
+    if rotated and target.suffix == ".mcap":
+        target = target.with_name(first_part_name(target.name))
     if target.suffix == ".mcap":
         target.parent.mkdir(parents=True, exist_ok=True)
         try:
@@ -625,7 +736,8 @@ def create_log_file(path_or_dir: str | Path, run_name: str | None) -> tuple[Path
     target.mkdir(parents=True, exist_ok=True)
     base = log_file_name(run_name)
     for i in range(1000):
-        path = target / (base if i == 0 else base.replace(".mcap", f"-{i}.mcap"))
+        name = base if i == 0 else base.replace(".mcap", f"-{i}.mcap")
+        path = target / (first_part_name(name) if rotated else name)
         try:
             return path, os.open(path, flags, 0o640)
         except FileExistsError:
@@ -688,20 +800,28 @@ def open_sink(
         from hil.schema import ConfigError
 
         raise ConfigError("logging.writer", kind, f"must be one of {sorted(SINKS)}") from None
-    path, fd = create_log_file(target, run_name)
+    rotated = rotation_for(Path("x-part000.mcap"), logging_cfg) is not None
+    path, fd = create_log_file(target, run_name, rotated=rotated)
     sink = cls(path, fd, logging_cfg, metadata)
     return sink if logging_cfg.frames else NoFramesSink(sink)
 
 
-def _open_in_process(file_fd: int, cfg: LoggingConfig, metadata: dict | None, writer: str):
-    """The buffered stream and MCAP file for a writer that runs in this process."""
-    from hil.mcapio.filewriter import McapFile
+def _open_in_process(
+    path: Path,
+    file_fd: int,
+    cfg: LoggingConfig,
+    metadata: dict | None,
+    writer: str,
+    dropped: Callable[[], int],
+) -> Pump:
+    """The pump (and its first MCAP file) for a writer that runs in this process."""
+    from hil.mcapio.pump import Pump
 
     stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
-    meta = {"hil": {**run_metadata(), "writer": writer}}
+    meta: dict[str, dict] = {"hil": {**run_metadata(), "writer": writer}}
     if metadata:
         meta["run"] = _str_values(metadata)
-    mf = McapFile(
-        stream, compression=cfg.compression, flush_interval_s=cfg.flush_interval_s, metadata=meta
-    )
-    return stream, mf
+    spec = FileSpec(cfg.compression, cfg.flush_interval_s, meta)
+    rotation = rotation_for(path, cfg)
+    mf = spec.open(stream, rotation.part_record() if rotation else None)
+    return Pump(mf, dropped, rotation=rotation, spec=spec)

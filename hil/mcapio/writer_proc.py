@@ -11,7 +11,8 @@ the daemon (SCHED_OTHER, all CPUs), so it never competes with the loop.
 
 It is started with ``python -P`` (the working directory is not on its import path: a ``hil``
 folder where the run was started is never imported). After each flush it publishes in the
-ring how many records are on disk, so the producer can count what a killed writer lost.
+ring how many records are on disk, so the producer can count what a killed writer lost,
+and, with rotation, how many part files it has opened (:mod:`hil.mcapio.parts`).
 Free space is rechecked once a second (a warning event when low); a write error (disk full)
 sends ``{"error": ...}`` on the control socket and exits with status 1, without a traceback.
 """
@@ -26,8 +27,9 @@ import signal
 import socket
 import sys
 import time
+from pathlib import Path
 
-from hil.mcapio.filewriter import McapFile
+from hil.mcapio.parts import FileSpec, Rotation
 from hil.mcapio.pump import Pump
 from hil.mcapio.ring import Ring
 
@@ -76,22 +78,24 @@ def main(argv: list[str]) -> int:
         meta["run"] = args["metadata"]
     pump: Pump | None = None
     try:
-        mf = McapFile(
-            stream,
-            compression=args["compression"],
-            flush_interval_s=args["flush_interval_s"],
-            metadata=meta,
+        spec = FileSpec(args["compression"], args["flush_interval_s"], meta)
+        rotation = _rotation(args)
+        mf = spec.open(stream, rotation.part_record() if rotation else None)
+        pump = Pump(
+            mf,
+            lambda: ring.dropped,
+            rotation=rotation,
+            spec=spec,
+            on_part=ring.set_parts,
         )
-        pump = Pump(mf, lambda: ring.dropped)
         mf.on_flush = lambda: ring.set_durable(pump.handled)  # the producer counts what is lost
         cpu0 = time.process_time()  # start-up (imports, metadata) is not the writer's load
         ctl.sendall(b'{"ready": true}\n')  # header and metadata are on disk: a valid MCAP prefix
-        space = _SpaceCheck(file_fd, int(args.get("low_space_bytes", LOW_SPACE_BYTES)))
+        space = _SpaceCheck(os.dup(file_fd), int(args.get("low_space_bytes", LOW_SPACE_BYTES)))
         reason = _serve(ctl, ring, pump, term_at, space)
-        while ring.drain(pump.handle, limit=1 << 30):
+        while ring.drain_frames(pump.handle_frame, limit=1 << 30):
             pass
-        summary = pump.finish({"close_reason": reason})
-        stream.close()
+        summary = pump.finish({"close_reason": reason})  # closes the last part's stream
         ring.set_durable(pump.handled)
     except OSError as exc:  # disk full, I/O error: the file cannot be finished
         error = f"{type(exc).__name__}: {exc}"
@@ -118,7 +122,7 @@ def _serve(ctl: socket.socket, ring: Ring, pump: Pump, term_at: list, space: _Sp
     while True:
         if term_at and time.monotonic() >= term_at[0]:
             return "sigterm"
-        n = ring.drain(pump.handle)
+        n = ring.drain_frames(pump.handle_frame)
         pump.idle()
         space.check(pump)
         if n:
@@ -138,6 +142,14 @@ def _serve(ctl: socket.socket, ring: Ring, pump: Pump, term_at: list, space: _Sp
                 return "parent gone"
             if b"close" in line:
                 return "close"
+
+
+def _rotation(args: dict) -> Rotation | None:
+    """The rotation the producer asked for (``path``: the first part), or None."""
+    rb, rs = args.get("rotate_bytes"), args.get("rotate_s")
+    if rb is None and rs is None:
+        return None
+    return Rotation(Path(args["path"]), rotate_bytes=rb, rotate_s=rs)
 
 
 class _SpaceCheck:
