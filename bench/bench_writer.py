@@ -8,7 +8,8 @@ COMMAND) frames, one /plant/state record (23 fields), with noisy values.
    (ring decode + JSON + MCAP + compression), all configurations over the same records,
    alternated in rounds. The baseline is today's path (before this change): each record a
    pickled dict in its own ring frame, encoded by the stdlib's C JSON encoder in the writer,
-   LeanWriter, zstd level 3. Then each change on its own and together.
+   LeanWriter, zstd level 3. Then each change on its own and together (the new default:
+   JSON at the hand-off, one frame per cycle written in one call, zstd level 1).
 2. The parts alone, per record: pickle.loads of a dict, JSON (stdlib / orjson / msgspec),
    MCAP add_message (the ``mcap`` package's Writer against LeanWriter), compression levels.
 3. End to end through a real ProcessSink: records/s until close() returned, and the writer
@@ -201,8 +202,8 @@ CONFIGS = {
     ),
     "+ orjson in the writer (pickled dicts)": (_frames_today, Pump, 3),
     "+ one frame per cycle (pickled dicts, orjson)": (_frames_pickled_batches, Pump, 3),
-    "JSON at the hand-off, one frame per cycle, zstd 3 (new)": (_frames_encoded, Pump, 3),
-    "JSON at the hand-off, one frame per cycle, zstd 1": (_frames_encoded, Pump, 1),
+    "JSON at the hand-off, one frame per cycle, zstd 3": (_frames_encoded, Pump, 3),
+    "JSON at the hand-off, one frame per cycle, zstd 1 (new)": (_frames_encoded, Pump, 1),
 }
 
 

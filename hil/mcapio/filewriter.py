@@ -97,6 +97,25 @@ class McapFile:
         else:
             self.maybe_flush()
 
+    def write_encoded_many(self, items: list[tuple[str, int, bytes]]) -> None:
+        """:meth:`write_encoded` for each ``(topic, log_time_ns, data)``, in one call; a bad
+        value (struct.error, TypeError) raises before anything is written."""
+        channels = self._channels
+        counts = self.counts
+        batch = []
+        seen: dict[str, int] = {}
+        for topic, t, data in items:
+            cid = channels.get(topic) or self.channel(topic)
+            n = seen.get(topic, counts[topic])
+            seen[topic] = n + 1
+            batch.append((cid, t, data, n & 0xFFFFFFFF))
+        self._writer.add_messages(batch)
+        counts.update(seen)
+        if self._oldest_unflushed is None:
+            self._oldest_unflushed = self._clock()
+        else:
+            self.maybe_flush()
+
     def maybe_flush(self) -> bool:
         """Close the open chunk if it is older than ``flush_interval_s``; True if it did."""
         t0 = self._oldest_unflushed

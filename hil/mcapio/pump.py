@@ -71,9 +71,25 @@ class Pump:
         return out
 
     def handle_frame(self, items: list) -> None:
-        """Write one frame's items, then start the next part if this one is due."""
-        for item in items:
-            self.handle(item)
+        """Write one frame's items, then start the next part if this one is due.
+
+        A frame the producer encoded (JSON bytes) is written in one call; anything else,
+        or a frame with a bad value, item by item (bad records become error events).
+        """
+        try:
+            if type(items[0][2]) is not bytes:
+                raise TypeError("records, not encoded")
+            self.mf.write_encoded_many(items)
+        except (TypeError, ValueError, OverflowError, struct.error, IndexError):
+            for item in items:
+                self.handle(item)
+        else:
+            k = len(items)
+            self.handled += k
+            self.written += k
+            self._part_written += k
+            if self.rotation is not None:
+                self._keep_config(items)
         rot = self.rotation
         if rot is not None and rot.due(self.mf.tell()):
             self.rotate()
@@ -86,10 +102,8 @@ class Pump:
                 self.mf.write_encoded(topic, record, log_time_ns)
             else:
                 self.mf.write(topic, record, log_time_ns)
-            if topic == CONFIG and self.rotation is not None:
-                self._config_json = (
-                    record.decode() if type(record) is bytes else schemas.encode(record).decode()
-                )
+            if self.rotation is not None:
+                self._keep_config((item,))
         except (TypeError, ValueError, OverflowError, struct.error) as exc:
             self.bad_records += 1
             t = time.time_ns()
@@ -106,6 +120,13 @@ class Pump:
             return
         self.written += 1
         self._part_written += 1
+
+    def _keep_config(self, items) -> None:
+        """Remember the latest /hil/config record: the next part's metadata carries it."""
+        for topic, _t, record in items:
+            if topic == CONFIG:
+                data = record if type(record) is bytes else schemas.encode(record)
+                self._config_json = data.decode()
 
     def rotate(self) -> Path:
         """Open the next part (on disk first), then finish the current one; the new path."""

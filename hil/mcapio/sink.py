@@ -61,11 +61,11 @@ MIN_RING_BYTES = 1 << 20
 WRITER_START_TIMEOUT_S = 120.0
 WRITER_CLOSE_TIMEOUT_S = 120.0
 
-#: Compressed bytes per cycle, measured (zstd, 0.5 s chunks): bench/bench_mcaplog.py gives
-#: 252 for /hil/cycle + /can/rx + /can/tx with noisy values and 155 for /hil/cycle alone; a
-#: `hil sim` log (also /plant/state, heartbeats, stats) took 371.
-BYTES_PER_CYCLE_WITH_FRAMES = 380
-BYTES_PER_CYCLE_NO_FRAMES = 260
+#: Compressed bytes per cycle, measured (zstd level 1, 0.5 s chunks): a 5 s `hil sim` log of
+#: the default config (/hil/cycle, /can/rx, /can/tx, /plant/state, heartbeats, stats) took
+#: 351 bytes per cycle, 227 without frames (tests/test_mcaplog.py checks both within 10 %).
+BYTES_PER_CYCLE_WITH_FRAMES = 355
+BYTES_PER_CYCLE_NO_FRAMES = 230
 #: Safety factor on the estimate (other compression, noisier data).
 SPACE_MARGIN = 2.0
 
