@@ -185,3 +185,20 @@ def test_part_names(tmp_path: Path) -> None:
     path, fd = create_log_file(tmp_path, "r", rotated=True)
     os.close(fd)
     assert path.name.startswith("r_") and path.name.endswith("Z-part000.mcap")
+
+
+def test_parts_reader_reads_a_rotated_run_as_one_log(tmp_path: Path) -> None:
+    cfg = LoggingConfig(rotate_bytes=ROTATE_BYTES, flush_interval_s=0.05)
+    with mcapio.open_sink(tmp_path, cfg, run_name="pr", writer="inline") as sink:
+        for i in range(3000):
+            assert sink.put_many(cycle_items(i))
+    res = sink.close()
+    assert len(res.parts) >= 3
+    for any_part in (res.parts[0], res.parts[-1]):
+        assert mcapio.parts_of(any_part) == res.parts
+    log = mcapio.PartsReader(res.parts)
+    assert log.complete
+    assert [r["seq"] for r in log.records(CYCLE)] == list(range(3000))
+    assert len(log.by_seq(PLANT_STATE)) == 3000
+    assert set(log.channels()) == {CYCLE, PLANT_STATE, CAN_RX, CAN_TX}
+    assert mcapio.parts_of(tmp_path / "plain.mcap") == [tmp_path / "plain.mcap"]

@@ -45,6 +45,8 @@ _WHERE = {
         (
             "LoggedMessage",
             "LogReader",
+            "PartsReader",
+            "parts_of",
             "SalvageReport",
             "is_complete",
             "read_records",

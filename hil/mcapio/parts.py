@@ -38,6 +38,19 @@ def part_path(first: Path, index: int) -> Path:
     return first.with_name(f"{first.name[: m.start()]}-part{index:03d}.mcap")
 
 
+def is_part(path: Path) -> bool:
+    """True for a part file's name (``...-partNNN.mcap``)."""
+    return _PART_RE.search(path.name) is not None
+
+
+def run_first_part(path: Path) -> Path:
+    """Part 0 of the run whose part ``path`` is."""
+    m = _PART_RE.search(path.name)
+    if m is None:
+        raise ValueError(f"{path.name!r} is not a part (…-partNNN.mcap)")
+    return path.with_name(f"{path.name[: m.start()]}-part000.mcap")
+
+
 def first_part_name(name: str) -> str:
     """``run.mcap`` -> ``run-part000.mcap`` (the first part's name of a rotated log)."""
     stem = name[: -len(".mcap")] if name.endswith(".mcap") else name

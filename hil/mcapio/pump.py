@@ -76,20 +76,16 @@ class Pump:
         A frame the producer encoded (JSON bytes) is written in one call; anything else,
         or a frame with a bad value, item by item (bad records become error events).
         """
-        try:
-            if type(items[0][2]) is not bytes:
-                raise TypeError("records, not encoded")
-            self.mf.write_encoded_many(items)
-        except (TypeError, ValueError, OverflowError, struct.error, IndexError):
-            for item in items:
-                self.handle(item)
-        else:
+        if items and type(items[0][2]) is bytes and self._write_encoded(items):
             k = len(items)
             self.handled += k
             self.written += k
             self._part_written += k
             if self.rotation is not None:
                 self._keep_config(items)
+        else:
+            for item in items:
+                self.handle(item)
         rot = self.rotation
         if rot is not None and rot.due(self.mf.tell()):
             self.rotate()
@@ -120,6 +116,14 @@ class Pump:
             return
         self.written += 1
         self._part_written += 1
+
+    def _write_encoded(self, items: list) -> bool:
+        """One call for a frame of JSON bytes; False (nothing written) on a bad value."""
+        try:
+            self.mf.write_encoded_many(items)
+        except (TypeError, ValueError, OverflowError, struct.error):
+            return False
+        return True
 
     def _keep_config(self, items) -> None:
         """Remember the latest /hil/config record: the next part's metadata carries it."""

@@ -571,6 +571,40 @@ class LogReader:
         }
 
 
+class PartsReader(LogReader):
+    """A rotated run's parts (:mod:`hil.mcapio.parts`) read as one log: messages of every
+    part in order, each part opened like :class:`LogReader` (finished or killed). Channels and
+    metadata come from the first part (every part carries the run's)."""
+
+    def __init__(self, paths: Iterable[str | Path]) -> None:
+        self.paths = [Path(p) for p in paths]
+        if not self.paths:
+            raise ValueError("PartsReader needs at least one file")
+        super().__init__(self.paths[0])
+        self.parts = [LogReader(p) for p in self.paths]
+        self.complete = all(r.complete for r in self.parts)
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[LoggedMessage]:
+        wanted = None if topics is None else list(topics)
+        for part in self.parts:
+            yield from part.messages(wanted)
+
+
+def parts_of(path: str | Path) -> list[Path]:
+    """Every part of the run ``path`` belongs to, in order (``[path]`` for a log that was not
+    rotated); parts are taken from ``-part000`` on while they exist."""
+    from hil.mcapio.parts import is_part, part_path, run_first_part
+
+    p = Path(path)
+    if not is_part(p):
+        return [p]
+    first = run_first_part(p)
+    out = []
+    while (q := part_path(first, len(out))).exists():
+        out.append(q)
+    return out
+
+
 def read_records(path: str | Path, topic: str) -> list[dict]:
     """All decoded records of ``topic`` in ``path`` (finished or killed)."""
     return list(LogReader(path).records(topic))

@@ -285,6 +285,8 @@ class ProcessSink(Sink):
             return self.put_many(items)
         if timeout_s is None and not self.writer_alive():
             timeout_s = 0.0  # nobody will ever make space
+        if not items:
+            return True
         payload = self._frame(items)
         return payload is not None and self._ring.push_wait(payload, len(items), timeout_s)
 
@@ -395,7 +397,10 @@ class ProcessSink(Sink):
             return [self.path] if self.path is not None else []
         if summary.get("parts"):
             return [Path(p) for p in summary["parts"]]
-        return [part_path(self.path, k) for k in range(max(1, opened))]
+        n = max(1, opened)  # a part created just before the kill may not be counted yet
+        while part_path(self.path, n).exists():
+            n += 1
+        return [part_path(self.path, k) for k in range(n)]
 
 
 def _producer(ring: Ring):
@@ -417,6 +422,8 @@ def _producer(ring: Ring):
             return None
 
     def put_many(items: Sequence[Item]) -> bool:
+        if not items:
+            return True
         payload = frame(items)
         return payload is not None and push(payload, len(items))
 
