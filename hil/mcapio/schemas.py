@@ -302,7 +302,11 @@ def _to_plain(value: Any) -> Any:
 
 
 try:  # 5-10x faster than the stdlib's C encoder for these records (bench/bench_writer.py)
-    from orjson import dumps as _ORJSON
+    import functools
+
+    import orjson
+
+    _ORJSON = functools.partial(orjson.dumps, option=orjson.OPT_SERIALIZE_NUMPY)
 except ImportError:  # not installed: the stdlib path below does everything
     _ORJSON = None
 
@@ -314,7 +318,9 @@ def encode(record: dict) -> bytes:
     it holds no more ``null`` tokens than the record has top-level None values: each such
     None gives exactly one, so any NaN/inf (or nested None, or "null" inside a string) makes
     the count differ and the record takes the exact stdlib path instead. Types orjson
-    refuses (numpy scalars, bytes, integers beyond 64 bits, non-str keys) take it too.
+    refuses (bytes, integers beyond 64 bits, non-str keys) take it too. numpy scalars and
+    arrays are orjson's (a controller's numpy.float64 costs 1.4 us there, ~20 us on the
+    stdlib path); a numpy.float32 is written as its shortest float32 digits.
     """
     if _ORJSON is not None:
         try:
