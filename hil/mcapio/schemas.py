@@ -302,34 +302,62 @@ def _to_plain(value: Any) -> Any:
 
 
 try:  # 5-10x faster than the stdlib's C encoder for these records (bench/bench_writer.py)
-    import functools
-
-    import orjson
-
-    _ORJSON = functools.partial(orjson.dumps, option=orjson.OPT_SERIALIZE_NUMPY)
+    from orjson import OPT_SERIALIZE_NUMPY as _OPT_NUMPY
+    from orjson import dumps as _ORJSON
 except ImportError:  # not installed: the stdlib path below does everything
     _ORJSON = None
+
+#: the top-level keys whose value was None in the last record that had some (a guess that
+#: makes the common check one lookup: a tx frame's "channel"; any guess is checked in full)
+_none_keys: tuple[str, ...] = ()
+_MISSING = object()
+
+
+def _nulls_are_nones(n: int, record: dict) -> bool:
+    """True when the ``n`` ``null`` tokens in orjson's output are ``record``'s top-level None
+    values: each gives exactly one, so equal counts leave no room for a NaN/inf, a nested
+    None or "null" inside a string (those take the exact path)."""
+    global _none_keys
+    guess = _none_keys
+    if n == len(guess):
+        for key in guess:
+            if record.get(key, _MISSING) is not None:
+                break
+        else:
+            return True
+    keys = tuple(k for k, v in record.items() if v is None)
+    if len(keys) != n:
+        return False
+    _none_keys = keys
+    return True
+
+
+def _numpy_encode(record: dict) -> bytes | None:
+    """orjson with numpy scalars and arrays (the option costs 0.2 us a call: only on need)."""
+    try:
+        return _ORJSON(record, None, _OPT_NUMPY)
+    except TypeError:
+        return None
 
 
 def encode(record: dict) -> bytes:
     """Record -> compact UTF-8 JSON; NaN/inf become null and are named in ``nonfinite``.
 
     Fast path: orjson, which writes NaN/inf as a bare ``null``. Its output is kept only when
-    it holds no more ``null`` tokens than the record has top-level None values: each such
-    None gives exactly one, so any NaN/inf (or nested None, or "null" inside a string) makes
-    the count differ and the record takes the exact stdlib path instead. Types orjson
-    refuses (bytes, integers beyond 64 bits, non-str keys) take it too. numpy scalars and
-    arrays are orjson's (a controller's numpy.float64 costs 1.4 us there, ~20 us on the
-    stdlib path); a numpy.float32 is written as its shortest float32 digits.
+    it holds no more ``null`` tokens than the record has top-level None values
+    (:func:`_nulls_are_nones`); otherwise, and for types orjson refuses (bytes, integers
+    beyond 64 bits, non-str keys), the exact stdlib path below. numpy scalars and arrays
+    are orjson's too (a controller's numpy.float64 costs ~1.4 us there, ~20 us on the stdlib
+    path); a numpy.float32 is written as its shortest float32 digits.
     """
     if _ORJSON is not None:
         try:
             data = _ORJSON(record)
         except TypeError:
-            pass
-        else:
-            if b"null" not in data or data.count(b"null") == list(record.values()).count(None):
-                return data
+            data = _numpy_encode(record)
+        # count, not `in`: the faster scan here (0.8 against 1.4 us for a 700-byte record)
+        if data is not None and (not (n := data.count(b"null")) or _nulls_are_nones(n, record)):
+            return data
     try:
         return _ENCODE(record).encode()
     except (ValueError, TypeError):
