@@ -103,8 +103,12 @@ class ControlLoop:
         self.sink = sink or NullSink()
         if self.lockstep and hasattr(self.sink, "put_wait"):  # no deadlines: lose nothing
             self._put = lambda topic, rec, t=None: self.sink.put_wait(topic, rec, t, 1.0)
+            self._put_many = lambda items: self.sink.put_many_wait(items, 1.0)
         else:
             self._put = self.sink.put
+            self._put_many = self.sink.put_many
+        #: a cycle's frame and cycle records, handed to the sink in one put_many
+        self._batch: list[tuple[str, dict, int | None]] = []
         self.should_stop = should_stop or (lambda: False)
         self.on_progress = on_progress
         self.period_s = cfg.timing.period_s
@@ -178,9 +182,15 @@ class ControlLoop:
     def _log_frame(self, msg: can.Message, direction: str) -> None:
         if direction == "tx":
             msg.timestamp = msg.timestamp or time.time()
-        self._put(
-            CAN_TX if direction == "tx" else CAN_RX, frame_record(msg, direction), self._log_time
+        self._batch.append(
+            (CAN_TX if direction == "tx" else CAN_RX, frame_record(msg, direction), self._log_time)
         )
+
+    def _hand_off(self) -> None:
+        """The batch to the sink: one hand-off per cycle (and one after the stop)."""
+        if self._batch:
+            batch, self._batch = self._batch, []
+            self._put_many(batch)
 
     def _events(self, events: list[tuple[str, str]]) -> None:
         for level, message in events:
@@ -276,6 +286,10 @@ class ControlLoop:
             self.rig.heartbeat("fault" if self.state is State.FAULT else "stopped")
         except Exception as exc:  # the bus is gone: nothing more can be sent
             self.result.events.append(("error", f"stop command not sent: {exc}"))
+        try:
+            self._hand_off()  # the stop's frames (and a cycle's, if it raised mid-way)
+        except Exception as exc:
+            self.result.events.append(("error", f"last frames not logged: {exc}"))
 
     def _stats_record(self, final: bool = False) -> None:
         r, rig = self.result, self.rig
@@ -406,9 +420,14 @@ class ControlLoop:
         self.jitter.add(lateness_us, cycle_us)
         self._trace(n, t_s, reference, step)
         timing = (deadline, wake, t_sync, t_enc, t_cmd, compute_us, lateness_us, cycle_us)
-        self._put(
-            CYCLE, self._cycle_record(n, t_s, reference, sp, step, skipped, timing), self._log_time
+        self._batch.append(
+            (
+                CYCLE,
+                self._cycle_record(n, t_s, reference, sp, step, skipped, timing),
+                self._log_time,
+            )
         )
+        self._hand_off()
         if self.result.cycles % self._stats_every == 0:
             self._once_a_second(n)
 

@@ -110,8 +110,12 @@ class Sink:
     def put_many(self, items: Sequence[Item]) -> bool:
         """Queue every ``(topic, record, log_time_ns)`` of ``items`` (a cycle's records) in one
         hand-off, or none: False when they do not all fit, each refused record counted as a
-        drop. Non-blocking like :meth:`put`; the records stay together in one log file."""
-        raise NotImplementedError
+        drop. Non-blocking like :meth:`put`; the records stay together in one log file.
+        This default (a sink that only has ``put``, e.g. a test's list) puts them one by one."""
+        ok = True
+        for topic, record, log_time_ns in items:
+            ok = self.put(topic, record, log_time_ns) and ok
+        return ok
 
     def put_many_wait(self, items: Sequence[Item], timeout_s: float | None = None) -> bool:
         """:meth:`put_many` that waits while the queue is full (see :meth:`put_wait`)."""
@@ -157,9 +161,6 @@ class NullSink(Sink):
     logs_frames = False
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
-        return True
-
-    def put_many(self, items: Sequence[Item]) -> bool:
         return True
 
     @property
