@@ -135,6 +135,7 @@ def summary(
         "log_records": None if log is None else log.records_written,
         "log_dropped": None if log is None else log.dropped,
         "log_error": None if log is None else (log.error or None),
+        "log_parts": None if log is None else [str(p) for p in getattr(log, "parts", [])],
         "events": [f"{lvl}: {msg}" for lvl, msg in result.events if lvl != "info"][:20],
     }
     if true_speed is not None:
@@ -199,8 +200,10 @@ def print_summary(s: dict, command: str) -> None:
             f"({100 * s['bus_load']['worst_case']:.1f} % worst-case stuffing)"
         )
     if s["log"]:
+        parts = s.get("log_parts") or []
         p(
             f"  log {s['log']} ({s['log_records']} records, {s['log_dropped']} dropped"
+            + (f"; {len(parts)} parts, the last {parts[-1]}" if len(parts) > 1 else "")
             + ")"
             + (
                 ""
