@@ -217,3 +217,45 @@ def test_trips_on_their_own_non_finite_speed_and_no_limits():
     assert trips.measured(1e9, -1e9, 1) is None  # every limit off
     assert trips.commanded(True, False, 10**6) is None
     assert trips.heartbeat(100.0, 0.0) is None
+
+
+def test_a_dry_run_decides_every_command_but_sends_mode_0():
+    """`--dry-run`: armed and running, the cycle record logs the command it would send
+    (flags bit 3 set), the COMMAND frames on the bus are all mode 0, the rig never enabled."""
+    from drivers.protocol import COMMAND, Protocol
+    from hil.daemon.inprocess_rig import run_sim
+    from hil.mcapio.sink import Sink
+    from hil.mcapio.topics import CAN_TX, CYCLE
+
+    class Keep(Sink):
+        logs_frames = True
+
+        def __init__(self):
+            self.rec = {CYCLE: [], CAN_TX: []}
+
+        def put(self, topic, record, log_time_ns=None):
+            if topic in self.rec:
+                self.rec[topic].append(record)
+            return True
+
+        dropped = 0
+
+        def close(self):
+            return None
+
+    cfg = _cfg(STABLE)
+    sink = Keep()
+    sim = run_sim(cfg, sink, duration_s=0.2, dry_run=True)
+    assert sim.result.state == "finished" and sim.result.running_cycles == 200
+    cycles = sink.rec[CYCLE]
+    assert all(r["state"] == "running" and r["command_mode"] == 1 for r in cycles)
+    assert all(r["flags"] & 8 for r in cycles) and any(r["command_applied"] != 0 for r in cycles)
+    proto = Protocol()
+    codec = proto.codecs[COMMAND]
+    sent = [
+        codec.decode(bytes(f["data"]))
+        for f in sink.rec[CAN_TX]
+        if f["arbitration_id"] == codec.frame_id
+    ]
+    assert len(sent) >= 200 and all(v["mode"] == 0 and v["enable"] == 0 for v in sent)
+    assert max(abs(s) for s in sim.true_speed) == 0.0  # the plant never moved
