@@ -35,10 +35,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from itertools import accumulate, repeat
-from operator import mul
 
 import numpy as np
+
+from plant_emulator.fixed_order import (
+    fixed,
+    matmul,
+    matvec,
+    matvec_strided,
+    polynomial,
+    powers,
+    vecmat,
+)
 
 #: a step length that is not whole grid steps gets its own block after this many uses
 CUSTOM_AFTER_USES = 3
@@ -56,30 +64,48 @@ class Region:
     guards: np.ndarray  # (g, n); may be (0, n): a region nothing leaves
 
 
-def taylor_order(
-    m: np.ndarray,
-    h: float,
-    tol: float = 1e-17,
-    max_order: int = 40,
-    exact: np.ndarray | None = None,
-) -> int:
-    """Order after which Taylor terms of expm(m h) are below tol (row-relative); checked
-    against scipy's expm (which itself is only good to ~1e-14 row-relative here)."""
-    if exact is None:
-        from scipy.linalg import expm  # imported where used: 0.2-0.35 s, only plants need it
+def _row_scale(a: np.ndarray) -> np.ndarray:
+    return np.maximum(np.abs(a).max(axis=1, keepdims=True), 1e-300)
 
-        exact = expm(m * h)
-    scale = np.maximum(np.abs(exact).max(axis=1, keepdims=True), 1e-300)
+
+def taylor_terms(
+    m: np.ndarray, h: float, tol: float = 1e-17, max_order: int = 40
+) -> list[np.ndarray]:
+    """[M^j / j!] for j = 0..J, J the order after which the Taylor terms of expm(m h) are
+    below tol (row-relative). Fixed-order products: the same bits on every CPU."""
     term = np.eye(m.shape[0])
-    acc = term.copy()
+    terms = [term]
+    acc = term
+    hj = 1.0
     for j in range(1, max_order + 1):
-        term = term @ m * (h / j)
-        acc = acc + term
-        if np.all(np.abs(term) <= tol * scale):
-            if not np.all(np.abs(acc - exact) <= 1e-11 * scale):
-                raise ValueError(f"Taylor series and expm disagree at h = {h} s")
-            return j
+        term = matmul(term, m) / j
+        terms.append(term)
+        hj *= h
+        acc = acc + term * hj
+        if np.all(np.abs(term * hj) <= tol * _row_scale(acc)):
+            return terms
     raise ValueError(f"Taylor series of expm did not converge at h = {h} s (grid step too long)")
+
+
+def flow_matrix(m: np.ndarray, h: float, terms: list[np.ndarray]) -> np.ndarray:
+    """expm(m h) as the Taylor polynomial ``terms`` at h, summed in fixed order; checked
+    against scipy's expm (only a check: expm calls BLAS, so its last bits vary by CPU, and
+    it is itself only good to ~1e-14 row-relative here)."""
+    from scipy.linalg import expm  # imported where used: 0.2-0.35 s, only plants need it
+
+    phi = polynomial(terms, h)
+    exact = expm(m * h)
+    if not np.all(np.abs(phi - exact) <= 1e-11 * _row_scale(exact)):
+        raise ValueError(f"Taylor series and expm disagree at h = {h} s")
+    return phi
+
+
+def taylor_order(m: np.ndarray, h: float, tol: float = 1e-17, max_order: int = 40) -> int:
+    """Order after which Taylor terms of expm(m h) are below tol (row-relative), checked
+    against scipy's expm."""
+    terms = taylor_terms(m, h, tol, max_order)
+    flow_matrix(m, h, terms)
+    return len(terms) - 1
 
 
 class PiecewiseAffineFlow:
@@ -124,43 +150,44 @@ class PiecewiseAffineFlow:
         self._custom: dict[int, list[np.ndarray]] = {}
         s = self.s
         n = self.n
-        self._phi: list[list[np.ndarray]] = []  # [r][k] = expm(M s k), k = 0..K
+        # every matrix is computed with fixed-order products (plant_emulator.fixed_order)
+        # and those used per step are stored fixed(): the same bits on every CPU
+        self._phi_raw: list[list[np.ndarray]] = []  # [r][k] = expm(M s k), k = 0..K
+        self._phi: list[list[np.ndarray]] = []  # the same, fixed() for the per-step product
         self._block: list[list[np.ndarray | None]] = []  # [r][k] = [phi_k; G phi_1..G phi_k]
         self._ng: list[int] = []
         # [r] = rows: guard i's polynomial coefficients G_i M^j/j! (j = 0..J) for each i,
         # then the stacked M^j/j!: ((J+1)(g + n), n)
         self._taylor: list[np.ndarray] = []
+        self._terms: list[list[np.ndarray]] = []  # [r][j] = M^j / j!
         self._order: list[int] = []
-        from scipy.linalg import expm  # imported where used: 0.2-0.35 s, only plants need it
-
+        gts: list[np.ndarray] = []
         for reg in self.regions:
-            # expm once; the grid points by products (rounding grows ~k eps, k <= K)
-            phis = [np.eye(n), expm(reg.m * s)]
+            terms = taylor_terms(reg.m, s)
+            # the flow over s once; the grid points by products (rounding grows ~k eps)
+            phis = [np.eye(n), flow_matrix(reg.m, s, terms)]
             for _ in range(2, self.k_max + 1):
-                phis.append(phis[-1] @ phis[1])
-            self._phi.append(phis)
+                phis.append(matmul(phis[-1], phis[1]))
+            self._phi_raw.append(phis)
+            self._phi.append([fixed(p) for p in phis])
             g = reg.guards
             self._ng.append(g.shape[0])
+            g_phis = [matmul(g, p) for p in phis]  # the guards at each grid point
             blocks: list[np.ndarray | None] = [None]
             for k in range(1, self.k_max + 1):
-                rows = [phis[k]] + [g @ phis[i] for i in range(1, k + 1)]
-                blocks.append(np.ascontiguousarray(np.vstack(rows)))
+                blocks.append(fixed(np.vstack([phis[k], *g_phis[1 : k + 1]])))
             self._block.append(blocks)
-            order = taylor_order(reg.m, s, exact=phis[1])
-            self._order.append(order)
-            terms = [np.eye(n)]
-            for j in range(1, order + 1):
-                terms.append(terms[-1] @ reg.m / j)
+            self._order.append(len(terms) - 1)
+            self._terms.append(terms)
             # one product gives the guard polynomials (guard-major) and the state's
-            gpoly = [np.array([(g @ t)[i] for t in terms]) for i in range(g.shape[0])]
-            self._taylor.append(np.ascontiguousarray(np.vstack(gpoly + terms)))
+            g_terms = [matmul(g, t) for t in terms]
+            gpoly = [np.array([gt[i] for gt in g_terms]) for i in range(g.shape[0])]
+            gts.append(np.vstack(gpoly) if gpoly else np.zeros((0, n)))
+            self._taylor.append(fixed(np.vstack([gts[-1], *terms])))
         # guard polynomials on grid interval k of a block, from the block's start state
         self._gpoly: list[list[np.ndarray]] = []
         for r in range(len(self.regions)):
-            gt = self._taylor[r][: self._ng[r] * (self._order[r] + 1)]
-            self._gpoly.append(
-                [np.ascontiguousarray(gt @ self._phi[r][k]) for k in range(self.k_max)]
-            )
+            self._gpoly.append([matmul(gts[r], self._phi_raw[r][k]) for k in range(self.k_max)])
         # fast switch: state and new guards at the next grid point, polynomial in tau
         self._next = [list(row) for row in next_region] if next_region is not None else None
         self._switch: dict[tuple[int, int], tuple[int, list[np.ndarray]]] = {}
@@ -186,9 +213,12 @@ class PiecewiseAffineFlow:
                 slices.append((offset, offset + size, sw[0]))
                 offset += size
             self._qslice.append(slices)
+            if not self._ng[r]:  # nothing leaves this region: no switch to take
+                self._merged.append([])
+                continue
             self._merged.append(
                 [
-                    np.ascontiguousarray(
+                    fixed(
                         np.vstack(
                             [self._gpoly[r][k]]
                             + [
@@ -209,14 +239,11 @@ class PiecewiseAffineFlow:
         rho = t_s - m * self.s
         out = []
         for r, reg in enumerate(self.regions):
-            order = self._order[r]
-            ng = self._ng[r]
-            terms = self._taylor[r][ng * (order + 1) :].reshape(order + 1, self.n, self.n)
-            p_rho = sum(t * rho**j for j, t in enumerate(terms))
-            phi_t = p_rho @ self._phi[r][m]
+            phis = self._phi_raw[r]
+            phi_t = matmul(polynomial(self._terms[r], rho), phis[m])
             g = reg.guards
-            rows = [phi_t] + [g @ self._phi[r][k] for k in range(1, m + 1)] + [g @ phi_t]
-            out.append(np.ascontiguousarray(np.vstack(rows)))
+            rows = [phi_t] + [matmul(g, phis[k]) for k in range(1, m + 1)] + [matmul(g, phi_t)]
+            out.append(fixed(np.vstack(rows)))
         return out
 
     def _switch_poly(self, r: int, r2: int) -> tuple[int, list[np.ndarray]]:
@@ -225,30 +252,29 @@ class PiecewiseAffineFlow:
         s, n = self.s, self.n
         m1, m2 = self.regions[r].m, self.regions[r2].m
         g2 = self.regions[r2].guards
-        exact = self._phi[r][1]  # the polynomial at tau = s
-        phi2 = self._phi[r2][1]
+        exact = self._phi_raw[r][1]  # the polynomial at tau = s
+        phi2 = self._phi_raw[r2][1]
         pa, pb = [np.eye(n)], [np.eye(n)]
         cs = [np.eye(n)]
-        scale = np.maximum(np.abs(exact).max(axis=1, keepdims=True), 1e-300)
+        scale = _row_scale(exact)
+        sj = 1.0
         for j in range(1, 60):
-            pa.append(pa[-1] @ (-m2) / j)
-            pb.append(pb[-1] @ m1 / j)
-            cj = sum(pa[a] @ pb[j - a] for a in range(j + 1))
+            pa.append(matmul(pa[-1], -m2) / j)
+            pb.append(matmul(pb[-1], m1) / j)
+            cj = sum(matmul(pa[a], pb[j - a]) for a in range(j + 1))
             cs.append(cj)
-            if np.all(np.abs(phi2 @ cj) * s**j <= 1e-17 * scale):
+            sj *= s
+            if np.all(np.abs(matmul(phi2, cj)) * sj <= 1e-17 * scale):
                 break
         else:
             raise ValueError("switch polynomial did not converge (grid step too long)")
         order = len(cs) - 1
-        approx = phi2 @ sum(c * s**j for j, c in enumerate(cs))
+        approx = matmul(phi2, polynomial(cs, s))
         if not np.all(np.abs(approx - exact) <= 1e-11 * scale):
             raise ValueError("switch polynomial and expm disagree")
-        q = [np.vstack([phi2 @ c, g2 @ phi2 @ c]) for c in cs]
-        per_k = [
-            np.ascontiguousarray(np.vstack([qj @ self._phi[r][k] for qj in q]))
-            for k in range(self.k_max)
-        ]
-        return order, per_k
+        g2phi2 = matmul(g2, phi2)
+        q = np.vstack([np.vstack([matmul(phi2, c), matmul(g2phi2, c)]) for c in cs])
+        return order, [matmul(q, self._phi_raw[r][k]) for k in range(self.k_max)]
 
     def restart(self) -> None:
         """Forget the switch count and the carried time (a new run; caches stay)."""
@@ -274,7 +300,7 @@ class PiecewiseAffineFlow:
             blk = custom.get(key)
             if blk is not None:
                 t_key = key / scale
-                e = blk[region] @ z
+                e = matvec(blk[region], z)
                 ng = self._ng[region]
                 gvals = e[n:].tolist() if ng else []
                 if not ng or min(gvals) >= 0.0:
@@ -308,7 +334,7 @@ class PiecewiseAffineFlow:
                 k = k_max
             if k >= 1:
                 last = abs(remaining - k * s) <= tiny  # this block ends the step
-                e = self._block[region][k] @ z
+                e = matvec(self._block[region][k], z)
                 if self._ng[region] == 0:
                     z = e[:n]
                     remaining = 0.0 if last else remaining - k * s
@@ -334,7 +360,7 @@ class PiecewiseAffineFlow:
                             remaining = 0.0
                         continue
                 if first:
-                    z = self._phi[region][first] @ z
+                    z = matvec(self._phi[region][first], z)
                     remaining -= first * s
                 h = s
             else:
@@ -343,7 +369,7 @@ class PiecewiseAffineFlow:
             # Taylor piece of length h (h <= s): the first guard root in [0, h], if any
             order = self._order[region]
             ng = self._ng[region]
-            e = self._taylor[region] @ z
+            e = matvec_strided(self._taylor[region], z)
             w = e[ng * (order + 1) :].reshape(order + 1, n)
             tau = h
             guard = -1
@@ -359,7 +385,7 @@ class PiecewiseAffineFlow:
                         t_root = _first_negative(c, tau)
                     if t_root is not None and (guard < 0 or t_root < tau):
                         tau, guard = t_root, i
-            z = np.array(list(accumulate(repeat(tau, order), mul, initial=1.0))) @ w
+            z = vecmat(np.array(powers(tau, order)), w)
             if guard < 0:  # no switch inside
                 remaining = 0.0 if h >= remaining - tiny else remaining - h
                 continue
@@ -381,7 +407,7 @@ class PiecewiseAffineFlow:
         at the interval's end in the new region, or None (not a known switch, or a second
         switch before the interval ends: the general path takes over)."""
         order = self._order[region]
-        e = self._merged[region][k] @ z
+        e = matvec_strided(self._merged[region][k], z)
         gl = e[: self._ng[region] * (order + 1)].tolist()
         tau = 0.0
         guard = -1
@@ -400,7 +426,7 @@ class PiecewiseAffineFlow:
         start, stop, qorder = sl
         n = self.n
         q = e[start:stop].reshape(qorder + 1, -1)
-        v = np.array(list(accumulate(repeat(tau, qorder), mul, initial=1.0))) @ q
+        v = vecmat(np.array(powers(tau, qorder)), q)
         if v.shape[0] > n and min(v[n:].tolist()) < 0.0:
             return None  # the new region is left again before the grid point
         return v[:n], self._next[region][guard]
@@ -425,9 +451,12 @@ def _horner(c: list[float], t: float) -> float:
 
 def _leading_sign(c: list[float], h: float) -> float:
     """Sign of the polynomial just after 0: its first coefficient that matters on [0, h]."""
-    scale = max((abs(a) * h**j for j, a in enumerate(c)), default=0.0) or 1.0
-    for j, a in enumerate(c):
-        if abs(a) * h**j > 1e-13 * scale:
+    if not c:
+        return 1.0
+    hj = powers(h, len(c) - 1)
+    scale = max((abs(a) * x for a, x in zip(c, hj, strict=True)), default=0.0) or 1.0
+    for a, x in zip(c, hj, strict=True):
+        if abs(a) * x > 1e-13 * scale:
             return 1.0 if a > 0 else -1.0
     return 1.0
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.encoder import EncoderParams
+from plant_emulator.fixed_order import dot
 from plant_emulator.integrate import PiecewiseAffineFlow, Region
 from plant_emulator.params import (
     DcMotorParams,
@@ -383,7 +384,7 @@ class Plant:
             return self._index[(b, val)]
         # motor speed reached zero while sliding: stick, or slide the other way
         z[1] = 0.0
-        tnet = float(self._tnet_rows[b] @ z)
+        tnet = dot(self._tnet_rows[b], z)
         fc = self.chain.coulomb_nm
         if abs(tnet) <= fc:
             return self._index[(b, 0)]
@@ -416,7 +417,7 @@ class Plant:
             self._z[self.names.index(k)] = float(v)
         b = 1
         if self._bl is not None:
-            d = float(self._deflection_row() @ self._z)
+            d = dot(self._deflection_row(), self._z)
             delta = self.chain.couplings[self._bl].backlash_rad
             b = 1 if d > delta else (-1 if d < -delta else 0)
         f = None
@@ -454,7 +455,7 @@ class Plant:
         b, f = self._keys[self._region_i]
         if f != 0:
             return
-        tnet = float(self._tnet_rows[b] @ z)
+        tnet = dot(self._tnet_rows[b], z)
         if abs(tnet) > self.chain.coulomb_nm:
             self._region_i = self._index[(b, 1 if tnet > 0 else -1)]
 
