@@ -28,6 +28,11 @@ grid points (a grazing contact shorter than ``s``) is not seen. Its depth is at 
 ``max|g''| s^2 / 8`` and its effect on the state is O(s^3) per missed excursion, so the
 method converges as ``s -> 0``; tests and ``bench/bench_plant.py`` show the error vs
 an independent DOP853 solution with events as ``s`` shrinks.
+
+Every product, precomputed or per step, is summed in one fixed order
+(:mod:`plant_emulator.fixed_order`), never by BLAS, whose kernel (and so whose last bits)
+depends on the CPU: the chaotic rig would amplify them into a different trace.
+``expm(M s)`` itself is the Taylor polynomial; scipy's expm only checks it.
 """
 
 from __future__ import annotations

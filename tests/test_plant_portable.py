@@ -2,9 +2,10 @@
 
 The undamped three-inertia rig with backlash amplifies a last-bit difference into a
 different trajectory within a second, so the same run is repeated in subprocesses under
-every OpenBLAS kernel this CPU can execute (``OPENBLAS_CORETYPE``) and with numpy's
-dispatched SIMD code switched off (``NPY_DISABLE_CPU_FEATURES``), and the traces must be
-equal bit for bit. Before plant_emulator/fixed_order.py the open-loop traces here split
+every OpenBLAS kernel this CPU can execute (``OPENBLAS_CORETYPE``), with numpy's
+dispatched SIMD code switched off (``NPY_DISABLE_CPU_FEATURES``) and with glibc's
+non-FMA libm (``GLIBC_TUNABLES``; ``x ** j`` is libm's pow), and the traces must be equal
+bit for bit. Before plant_emulator/fixed_order.py the open-loop traces here split
 into a Prescott/Sandybridge group and a Haswell/Zen group (and hil sim's true-speed
 overshoots read [9.64, 7.94, 8.74] %, [9.6, 9.25, 11.3] % and [9.59, 7.91, 9.29] %).
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 from fractions import Fraction
@@ -39,9 +41,11 @@ CORETYPES = {
 }
 
 #: open loop: three plants, 1 s each, whole 1 ms advances and 0.2 + 0.8 ms ones (cached
-#: step lengths, the Taylor remainder), a command that crosses the backlash gap often
+#: step lengths, the Taylor remainder), a command that crosses the backlash gap often: a
+#: 10 Hz triangle plus a sawtooth-like sequence (no libm call, so that the libm variant
+#: below varies the plant only)
 OPEN_LOOP = r"""
-import hashlib, json, math, struct
+import hashlib, json, struct
 from drivers.encoder import EncoderParams
 from plant_emulator.models import make_plant
 from plant_emulator.params import DriveParams, ModularServoParams, RigConfig, ThreeInertiaParams
@@ -62,7 +66,7 @@ for name, rig in rigs.items():
     plant = make_plant(rig, EncoderParams())
     h = hashlib.sha256()
     for k in range(1000):
-        u = amp * (math.sin(2 * math.pi * 10 * k * 1e-3) + 0.2 * math.sin(0.37 * k))
+        u = amp * (abs(k % 100 - 50) / 25.0 - 1.0 + 0.2 * ((k * 7919) % 1000 / 500.0 - 1.0))
         if k % 2:
             plant.advance(0.2e-3, u)
             plant.advance(0.8e-3, u)
@@ -106,7 +110,13 @@ def _variants() -> tuple[dict[str, dict[str, str]], list[str]]:
                 variants[core] = {"OPENBLAS_CORETYPE": core}
             else:
                 skipped.append(f"{core}: this CPU lacks {' '.join(sorted(needs - flags))}")
-    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    if platform.libc_ver()[0] == "glibc" and "fma" in _cpu_flags():
+        # glibc picks FMA variants of exp, log, pow, sin, ... by CPU: take the others
+        variants["libm without FMA"] = {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA"}
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
 
     present = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
     if present:
@@ -165,7 +175,7 @@ def test_hil_sim_equal_under_every_kernel() -> None:
     hil = [sys.executable, "-m", "hil.cli", "sim", "--json", "--no-log", "-q"]
     wanted = ("steps", "steps_true_speed", "saturation_share", "events")
     runs = {}
-    for name in ("Prescott", "Haswell", "numpy baseline"):
+    for name in ("Prescott", "Haswell", "numpy baseline", "libm without FMA"):
         if name in variants:
             summary = json.loads(_run([*hil, "--duration", "1.6"], variants[name]))
             runs[name] = {k: summary[k] for k in wanted}
