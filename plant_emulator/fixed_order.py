@@ -12,14 +12,16 @@ on every CPU and under every ``NPY_DISABLE_CPU_FEATURES``.
 
 - Precomputed matrices (:func:`matmul`): elementwise products, then ``np.add.accumulate``
   along k, which is sequential by definition.
-- The per-step products (:func:`matvec`, :func:`vecmat`), which must cost about what BLAS
-  does: numpy's ``matmul`` of a matrix with a vector runs its own loop, in exactly that
-  order, when the matrix has neither unit row nor unit column stride (BLAS cannot take it;
-  numpy >= 2.3 copies such operands for a matrix-matrix product, not yet for a
-  matrix-vector one). :func:`fixed` lays a matrix out that way (every other column of a
-  buffer twice as wide). Whether this numpy still does so is probed once at import on
-  inputs whose sum changes with the order or with FMA (:func:`sums_in_order`); if not,
-  a loop of elementwise products gives the same bits, slower.
+- The per-step products (:func:`matvec`, :func:`matvec_into`, :func:`vecmat`), which must
+  cost about what BLAS does: numpy's ``matmul`` of a matrix with a vector runs its own
+  loop, in exactly that order, when the matrix has neither unit row nor unit column stride
+  (BLAS cannot take it; numpy 2.4 copies such operands to BLAS for a matrix-matrix product,
+  not for a matrix-vector one). :func:`fixed` lays a matrix out that way (every other
+  column of a buffer twice as wide); a result used again as a matrix (``p @ W``) is
+  written into a :func:`strided_vector`, so that ``W`` cannot go to BLAS either. Whether
+  this numpy still sums so is probed once at import on inputs whose sum changes with the
+  order or with FMA (:func:`sums_in_order`); if not, loops of elementwise products give
+  the same bits, slower.
 
 A matrix-vector product of a one-row matrix is a dot, which numpy gives to BLAS even
 strided: :func:`fixed` refuses it. Another architecture's numpy may contract the loop to
@@ -37,6 +39,7 @@ from operator import mul
 import numpy as np
 
 Product = Callable[[np.ndarray, np.ndarray], np.ndarray]
+ProductInto = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 def fixed(a: np.ndarray) -> np.ndarray:
@@ -50,10 +53,14 @@ def fixed(a: np.ndarray) -> np.ndarray:
     return view
 
 
-def _matvec_strided_numpy(a: np.ndarray, x: np.ndarray) -> np.ndarray:
-    # the result has stride 2 items, so a reshaped slice of it is again a matrix that
-    # numpy cannot hand to BLAS (vecmat's operand)
-    return np.matmul(a, x, out=np.empty(2 * a.shape[0])[::2])
+def strided_vector(size: int) -> np.ndarray:
+    """A vector of stride 2 items: a reshaped slice of it is a matrix numpy cannot hand
+    to BLAS (an operand of :func:`vecmat`), and :func:`matvec_into` can fill it."""
+    return np.empty(2 * size)[::2]
+
+
+def _matvec_into_numpy(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+    return np.matmul(a, x, out=out)
 
 
 def _matvec_loop(a: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -61,6 +68,11 @@ def _matvec_loop(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     for k, xk in enumerate(x.tolist()):
         acc = acc + a[:, k] * xk
     return acc
+
+
+def _matvec_into_loop(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+    out[...] = _matvec_loop(a, x)
+    return out
 
 
 def _vecmat_loop(x: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -101,14 +113,15 @@ def _probe() -> tuple[np.ndarray, np.ndarray]:
 
 def sums_in_order(
     matvec: Product = operator.matmul,
-    matvec_strided: Product = _matvec_strided_numpy,
+    matvec_into: ProductInto = _matvec_into_numpy,
     vecmat: Product = operator.matmul,
 ) -> bool:
     """Whether these products of :func:`fixed` operands give :func:`sequential`'s bits."""
     a, x = _probe()
     want = sequential(a.tolist(), x.tolist())
-    got = [matvec(fixed(a), x).tolist(), matvec_strided(fixed(a), x).tolist()]
-    strided = np.empty(2 * a.size)[::2]  # a.T laid out as a matvec_strided result is
+    into = matvec_into(fixed(a), x, strided_vector(a.shape[0]))
+    got = [matvec(fixed(a), x).tolist(), into.tolist()]
+    strided = strided_vector(a.size)  # a.T, laid out as matvec_into leaves a result
     strided[...] = a.T.ravel()
     got.append(vecmat(x, strided.reshape(a.shape[1], a.shape[0])).tolist())
     return all(g == want for g in got)
@@ -119,22 +132,23 @@ SEQUENTIAL_NUMPY = sums_in_order()
 
 #: ``a @ x`` for a :func:`fixed` ``a`` (at least 2 rows), summed from k = 0 up
 matvec: Product = operator.matmul if SEQUENTIAL_NUMPY else _matvec_loop
-#: the same into a strided vector: a reshaped slice of it is an operand of :func:`vecmat`
-matvec_strided: Product = _matvec_strided_numpy if SEQUENTIAL_NUMPY else _matvec_loop
-#: ``x @ a`` for ``a`` :func:`fixed` or a reshaped slice of a :func:`matvec_strided` result
+#: the same into ``out``, a :func:`strided_vector` (so that its slices are vecmat operands)
+matvec_into: ProductInto = _matvec_into_numpy if SEQUENTIAL_NUMPY else _matvec_into_loop
+#: ``x @ a`` for ``a`` :func:`fixed` or a reshaped slice of a :func:`strided_vector`
 vecmat: Product = operator.matmul if SEQUENTIAL_NUMPY else _vecmat_loop
 
 
 def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ b`` of two matrices, each entry summed from k = 0 up (precomputation)."""
+    """``a @ b`` of two matrices (or stacks of them), each entry summed from k = 0 up
+    (precomputation)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[0]:
+    if a.ndim < 2 or b.ndim < 2 or a.shape[-1] != b.shape[-2]:
         raise ValueError(f"matmul needs (m, k) and (k, n) matrices, got {a.shape} {b.shape}")
     # accumulate is sequential by definition; + 0.0 turns a sum of signed zeros into the
     # +0.0 that a sum started at +0.0 gives
-    terms = a[:, :, None] * b[None, :, :]
-    return np.add.accumulate(terms, axis=1)[:, -1, :] + 0.0
+    terms = a[..., :, :, None] * b[..., None, :, :]
+    return np.add.accumulate(terms, axis=-2)[..., -1, :] + 0.0
 
 
 def dot(row: np.ndarray, x: np.ndarray) -> float:

@@ -47,9 +47,10 @@ from plant_emulator.fixed_order import (
     fixed,
     matmul,
     matvec,
-    matvec_strided,
+    matvec_into,
     polynomial,
     powers,
+    strided_vector,
     vecmat,
 )
 
@@ -177,7 +178,7 @@ class PiecewiseAffineFlow:
             self._phi.append([fixed(p) for p in phis])
             g = reg.guards
             self._ng.append(g.shape[0])
-            g_phis = [matmul(g, p) for p in phis]  # the guards at each grid point
+            g_phis = list(matmul(g, np.array(phis)))  # the guards at each grid point
             blocks: list[np.ndarray | None] = [None]
             for k in range(1, self.k_max + 1):
                 blocks.append(fixed(np.vstack([phis[k], *g_phis[1 : k + 1]])))
@@ -185,14 +186,16 @@ class PiecewiseAffineFlow:
             self._order.append(len(terms) - 1)
             self._terms.append(terms)
             # one product gives the guard polynomials (guard-major) and the state's
-            g_terms = [matmul(g, t) for t in terms]
+            g_terms = matmul(g, np.array(terms))
             gpoly = [np.array([gt[i] for gt in g_terms]) for i in range(g.shape[0])]
             gts.append(np.vstack(gpoly) if gpoly else np.zeros((0, n)))
             self._taylor.append(fixed(np.vstack([gts[-1], *terms])))
+        # where the Taylor and switch products write (strided: their slices are matrices)
+        self._taylor_out = [strided_vector(t.shape[0]) for t in self._taylor]
         # guard polynomials on grid interval k of a block, from the block's start state
         self._gpoly: list[list[np.ndarray]] = []
         for r in range(len(self.regions)):
-            self._gpoly.append([matmul(gts[r], self._phi_raw[r][k]) for k in range(self.k_max)])
+            self._gpoly.append(list(matmul(gts[r], np.array(self._phi_raw[r][: self.k_max]))))
         # fast switch: state and new guards at the next grid point, polynomial in tau
         self._next = [list(row) for row in next_region] if next_region is not None else None
         self._switch: dict[tuple[int, int], tuple[int, list[np.ndarray]]] = {}
@@ -204,6 +207,7 @@ class PiecewiseAffineFlow:
         # per region and grid interval: one product gives the guard polynomials and, for
         # every known switch, its polynomial to the next grid point
         self._merged: list[list[np.ndarray]] = []
+        self._merged_out: list[np.ndarray] = []
         self._qslice: list[list[tuple[int, int, int] | None]] = []
         for r in range(len(self.regions)):
             rows0 = self._ng[r] * (self._order[r] + 1)
@@ -220,6 +224,7 @@ class PiecewiseAffineFlow:
             self._qslice.append(slices)
             if not self._ng[r]:  # nothing leaves this region: no switch to take
                 self._merged.append([])
+                self._merged_out.append(strided_vector(0))
                 continue
             self._merged.append(
                 [
@@ -236,6 +241,7 @@ class PiecewiseAffineFlow:
                     for k in range(self.k_max)
                 ]
             )
+            self._merged_out.append(strided_vector(self._merged[r][0].shape[0]))
 
     def _custom_block(self, t_s: float) -> list[np.ndarray]:
         """Per region: [Phi(t); G at every grid point k s < t; G at t] for one step length t,
@@ -266,7 +272,8 @@ class PiecewiseAffineFlow:
         for j in range(1, 60):
             pa.append(matmul(pa[-1], -m2) / j)
             pb.append(matmul(pb[-1], m1) / j)
-            cj = sum(matmul(pa[a], pb[j - a]) for a in range(j + 1))
+            # sum over a of pa[a] @ pb[j - a], in the order of a
+            cj = sum(matmul(np.array(pa), np.array(pb[::-1])))
             cs.append(cj)
             sj *= s
             if np.all(np.abs(matmul(phi2, cj)) * sj <= 1e-17 * scale):
@@ -279,7 +286,7 @@ class PiecewiseAffineFlow:
             raise ValueError("switch polynomial and expm disagree")
         g2phi2 = matmul(g2, phi2)
         q = np.vstack([np.vstack([matmul(phi2, c), matmul(g2phi2, c)]) for c in cs])
-        return order, [matmul(q, self._phi_raw[r][k]) for k in range(self.k_max)]
+        return order, list(matmul(q, np.array(self._phi_raw[r][: self.k_max])))
 
     def restart(self) -> None:
         """Forget the switch count and the carried time (a new run; caches stay)."""
@@ -374,7 +381,7 @@ class PiecewiseAffineFlow:
             # Taylor piece of length h (h <= s): the first guard root in [0, h], if any
             order = self._order[region]
             ng = self._ng[region]
-            e = matvec_strided(self._taylor[region], z)
+            e = matvec_into(self._taylor[region], z, self._taylor_out[region])
             w = e[ng * (order + 1) :].reshape(order + 1, n)
             tau = h
             guard = -1
@@ -412,7 +419,7 @@ class PiecewiseAffineFlow:
         at the interval's end in the new region, or None (not a known switch, or a second
         switch before the interval ends: the general path takes over)."""
         order = self._order[region]
-        e = matvec_strided(self._merged[region][k], z)
+        e = matvec_into(self._merged[region][k], z, self._merged_out[region])
         gl = e[: self._ng[region] * (order + 1)].tolist()
         tau = 0.0
         guard = -1

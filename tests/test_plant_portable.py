@@ -208,18 +208,20 @@ def test_per_step_products_are_the_sum_in_order(rows: int) -> None:
     a, z = _wide(rng, (rows, 9)), _wide(rng, (9,))
     want = fo.sequential(a.tolist(), z.tolist())
     assert fo.matvec(fo.fixed(a), z).tolist() == want
-    assert fo.matvec_strided(fo.fixed(a), z).tolist() == want
+    assert fo.matvec_into(fo.fixed(a), z, fo.strided_vector(rows)).tolist() == want
+    assert fo._matvec_into_loop(a, z, fo.strided_vector(rows)).tolist() == want
     assert fo._matvec_loop(a, z).tolist() == want
 
 
 @pytest.mark.parametrize(("order", "cols"), [(1, 9), (8, 9), (13, 10), (12, 2)])
 def test_vecmat_of_a_strided_result_is_the_sum_in_order(order: int, cols: int) -> None:
     """As the Taylor and switch paths use it: powers of tau times a reshaped slice of a
-    matvec_strided result (guard rows first, then the polynomial's)."""
+    matvec_into result (guard rows first, then the polynomial's)."""
     rng = np.random.default_rng(order * cols)
     lead = 3
     a, z = _wide(rng, (lead + (order + 1) * cols, 9)), _wide(rng, (9,))
-    w = fo.matvec_strided(fo.fixed(a), z)[lead:].reshape(order + 1, cols)
+    e = fo.matvec_into(fo.fixed(a), z, fo.strided_vector(a.shape[0]))
+    w = e[lead:].reshape(order + 1, cols)
     p = np.array(fo.powers(0.3, order))
     want = fo.sequential(np.asarray(w).T.tolist(), p.tolist())
     assert fo.vecmat(p, w).tolist() == want
@@ -254,9 +256,9 @@ def _pairwise_matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("wrong", [_fma_matvec, _reversed_matvec, _pairwise_matvec])
 def test_probe_rejects_another_order_or_fma(wrong) -> None:
-    assert fo.sums_in_order(fo._matvec_loop, fo._matvec_loop, fo._vecmat_loop)
+    assert fo.sums_in_order(fo._matvec_loop, fo._matvec_into_loop, fo._vecmat_loop)
     assert not fo.sums_in_order(matvec=wrong)
-    assert not fo.sums_in_order(matvec_strided=wrong)
+    assert not fo.sums_in_order(matvec_into=lambda a, x, out: wrong(a, x))
     assert not fo.sums_in_order(vecmat=lambda x, a: wrong(np.asarray(a).T.copy(), x))
 
 
