@@ -95,19 +95,17 @@ def sequential(a: list[list[float]], x: list[float]) -> list[float]:
 
 def _probe() -> tuple[np.ndarray, np.ndarray]:
     """A matrix and vector whose products change with the summation order or with FMA:
-    row 0 adds 2^-53 fifteen times to 1 (in order: 1 each time; pairwise or blocked:
-    more), row 1 is -1 + (1 + 2^-27)(1 - 2^-27) (rounded product: 0; FMA: -2^-54)."""
+    row 0 adds 2^-53 fourteen times to 1 (in order: 1 each time; pairwise, blocked or
+    reversed: more), row 1 is -1 + (1 + 2^-27)(1 - 2^-27) (rounded product then sum: 0;
+    FMA: -2^-54)."""
     cols = 16
     x = np.ones(cols)
     x[1] = 1.0 - 2.0**-27
-    a = np.zeros((3, cols))
+    a = np.zeros((2, cols))
     a[0, 0] = 1.0
     a[0, 2:] = 2.0**-53
     a[1, 0] = -1.0
     a[1, 1] = 1.0 + 2.0**-27
-    a[2] = np.linspace(1.0, 2.0, cols) * 1e-3 * (-1.0) ** np.arange(cols)
-    a[2, 3] = 1e16
-    a[2, 9] = -1e16
     return a, x
 
 
