@@ -70,7 +70,11 @@ GROUPS = (
     ),
     Group(
         "plant",
-        ("plant_emulator/models.py", "plant_emulator/integrate.py"),
+        (
+            "plant_emulator/models.py",
+            "plant_emulator/integrate.py",
+            "plant_emulator/fixed_order.py",
+        ),
         ("tests/test_plant_*.py", "tests/test_mutants_plant*.py"),
         # 1840 mutants whose survivors each run ~6 s of plant tests: about 45 min in all
         # here, so a fixed sample of every 6th mutant (by name) is run
