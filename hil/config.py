@@ -16,7 +16,7 @@ from typing import Literal
 import yaml
 
 from drivers.encoder import EncoderParams
-from hil.schema import ConfigError, from_mapping, to_plain
+from hil.schema import ConfigError, from_mapping, key_text, to_plain
 from plant_emulator.delay import check_command_delay
 from plant_emulator.params import RigConfig
 
@@ -752,7 +752,8 @@ def _check_duplicates(node: yaml.Node, path: str, seen: set[int]) -> None:
         for key_node, value_node in node.value:
             if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
                 key = (key_node.tag, key_node.value)
-                sub = f"{path}.{key_node.value}" if path else str(key_node.value)
+                name = key_text(key_node.value)
+                sub = f"{path}.{name}" if path else name
                 if key in first:
                     line1 = first[key].start_mark.line + 1
                     line2 = key_node.start_mark.line + 1

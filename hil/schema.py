@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 import re
 import reprlib
@@ -49,6 +50,14 @@ def short_repr(value: Any, limit: int = REPR_LIMIT) -> str:
 
 def _short(text: str, limit: int = 40) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def key_text(key: Any, limit: int = 40) -> str:
+    """A mapping key as an error's key path shows it: as written when printable, else its
+    repr (a newline or an escape sequence in a key must not reach the terminal raw)."""
+    if isinstance(key, str) and key.isprintable():
+        return _short(key, limit)
+    return short_repr(key, limit)
 
 
 def _close(word: Any, options: list[str]) -> list[str]:
@@ -103,7 +112,10 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
+    """The class's resolved type hints, once per class (resolving the string annotations
+    costs more than the rest of a config's conversion); callers only read the dict."""
     return get_type_hints(cls)
 
 
@@ -159,7 +171,8 @@ def convert(tp: Any, value: Any, path: str, meta: dict | None = None) -> Any:
         raise ConfigError(path, value, f"must be {_type_name(tp)}, not null")
     if origin is Literal:
         allowed = get_args(tp)
-        if value not in allowed:
+        # equal and of the same type: true is not 1 and 4.0 is not 4 (YAML says which it is)
+        if not any(value == a and type(value) is type(a) for a in allowed):
             close = _close(value, [str(a) for a in allowed])
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ConfigError(path, value, f"must be one of {', '.join(map(repr, allowed))}{hint}")
@@ -231,7 +244,7 @@ def _convert_tagged(options: list[type], value: Any, path: str) -> Any:
     tag = value.get("type", _MISSING)
     if tag is _MISSING:
         raise ConfigError(_join(path, "type"), None, f"is required: one of {', '.join(tags)}")
-    if tag not in tags:
+    if not isinstance(tag, str) or tag not in tags:  # a list or mapping is no tag
         close = _close(tag, list(tags))
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(_join(path, "type"), tag, f"must be one of {', '.join(tags)}{hint}")
@@ -251,7 +264,7 @@ def from_mapping(cls: type, data: Any, path: str = "") -> Any:
             close = _close(key, list(fields))
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ConfigError(
-                _join(path, _short(str(key)) if isinstance(key, str) else short_repr(key, 40)),
+                _join(path, key_text(key)),
                 data[key],
                 f"unknown key{hint} (allowed: {', '.join(fields)})",
             )
