@@ -375,3 +375,31 @@ def test_hil_config_check_on_garbage_bytes_exits_2(work) -> None:
     p.write_bytes(bytes(range(256)) * 4)
     r = _hil_check(p)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+
+
+# --- the defects this fuzzing found, pinned --------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("section", "value", "key"),
+    [
+        ({"rig": {"model": {"type": []}}}, [], "rig.model.type"),  # was TypeError: unhashable
+        ({"rig": {"model": {"type": {"a": 1}}}}, {"a": 1}, "rig.model.type"),
+        ({"encoder": {"quadrature": True}}, True, "encoder.quadrature"),  # was accepted as 1
+        ({"encoder": {"quadrature": 4.0}}, 4.0, "encoder.quadrature"),  # was kept as a float
+        ({"encoder": {"sign": 1.0}}, 1.0, "encoder.sign"),
+    ],
+)
+def test_found_values_are_config_errors_at_their_key(work, section, value, key) -> None:
+    doc = {**yaml.safe_load(SHIPPED_TEXT["ma_hori_stable.yaml"]), **section}
+    out = _load_text(work, yaml.safe_dump(doc))
+    assert isinstance(out, ConfigError) and out.key_path == key and out.value == value, out
+
+
+@pytest.mark.parametrize("key", ["\n", "a\x1b[2Jb", "\r", "\x07"])
+def test_an_unprintable_unknown_key_is_shown_escaped(work, key) -> None:
+    """Found by the fuzzer: a key with a newline (or a terminal escape) reached the one-line
+    error message raw."""
+    out = _load_text(work, yaml.safe_dump({key: 1}))
+    assert isinstance(out, ConfigError) and out.key_path == repr(key), out
+    assert "\x1b" not in str(out) and "\x07" not in str(out)

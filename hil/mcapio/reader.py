@@ -17,6 +17,7 @@ import mmap
 import os
 import struct
 import tempfile
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -173,10 +174,13 @@ def salvage(
                 report.good_bytes = 0
                 return
             raise ValueError(f"{path}: not an MCAP file (bad magic)")
-        summary = _summary(f) if is_complete(path) else None
+        finished = is_complete(path)
+        summary = _summary(f) if finished else None
         if summary is not None:
             yield from _indexed(f, size, summary, report, with_messages)
             return
+        if finished:
+            report.notes.append("no intact summary (index, CRC checked): read record by record")
         yield from _walk(f, size, report)
 
 
@@ -185,6 +189,8 @@ def _summary(f) -> object | None:
     from mcap.reader import SeekingReader
 
     try:
+        if not _summary_crc_ok(f):  # the mcap library does not check it: a damaged index
+            return None
         f.seek(0)
         summary = SeekingReader(f, validate_crcs=True).get_summary()
     except Exception:
@@ -193,6 +199,22 @@ def _summary(f) -> object | None:
     if summary is None or (stats and stats.chunk_count != len(summary.chunk_indexes)):
         return None
     return summary
+
+
+def _summary_crc_ok(f) -> bool:
+    """The footer's summary CRC (0: none written) matches the summary section: the bytes from
+    summary_start up to and including the footer's summary_offset_start field."""
+    f.seek(0, os.SEEK_END)
+    size = f.tell()
+    f.seek(size - _FOOTER_TAIL + 9)
+    summary_start, _offsets, crc = struct.unpack("<QQI", f.read(20))
+    crc_at = size - len(MAGIC) - 4
+    if crc == 0:
+        return True
+    if not len(MAGIC) <= summary_start <= size - _FOOTER_TAIL:
+        return False
+    f.seek(summary_start)
+    return zlib.crc32(f.read(crc_at - summary_start)) == crc
 
 
 def _read_at(f, offset: int, length: int) -> tuple[int, bytes]:
@@ -208,10 +230,9 @@ def _read_at(f, offset: int, length: int) -> tuple[int, bytes]:
 
 def _indexed(f, size: int, summary, report: SalvageReport, with_messages: bool) -> Iterator[object]:
     report.indexed = True
-    f.seek(8)
-    opcode, n = _OPHEAD.unpack(f.read(9))
-    if opcode == Opcode.HEADER:
-        yield Header.read(_stream(f.read(n)))
+    header = _header(f, size, report)
+    if header is not None:
+        yield header
     yield from _messages(summary.schemas.values(), report)
     yield from _messages(summary.channels.values(), report)
     items: list[tuple[int, int, object]] = []
@@ -252,6 +273,25 @@ def _indexed(f, size: int, summary, report: SalvageReport, with_messages: bool) 
         }
     report.complete = True
     report.good_bytes = size
+
+
+def _header(f, size: int, report: SalvageReport) -> Header | None:
+    """The header record after the magic, or None (counted, noted) when it is damaged: its
+    length is read from the file, so it is checked against the file's size first."""
+    f.seek(len(MAGIC))
+    head = f.read(9)
+    problem = "too short"
+    if len(head) == 9:
+        opcode, n = _OPHEAD.unpack(head)
+        problem = f"{_opname(opcode)}, length {n}"
+        if opcode == Opcode.HEADER and len(MAGIC) + 9 + n <= size:
+            try:
+                return Header.read(_stream(f.read(n)))
+            except Exception as exc:
+                problem = f"{type(exc).__name__}: {exc}"
+    report.bad_records += 1
+    report.notes.append(f"header record at byte {len(MAGIC)} skipped ({problem})")
+    return None
 
 
 def _index_counts(f, ci) -> dict[int, int]:
@@ -559,7 +599,7 @@ class LogReader:
                 schemas_by_id[rec.id] = rec
             elif isinstance(rec, Channel) and rec.topic not in out:
                 s = schemas_by_id.get(rec.schema_id)
-                out[rec.topic] = (s.name, json.loads(s.data)) if s else ("", {})
+                out[rec.topic] = (s.name, _schema_json(s.data)) if s else ("", {})
         return out
 
     def metadata(self) -> dict[str, dict[str, str]]:
@@ -603,6 +643,16 @@ def parts_of(path: str | Path) -> list[Path]:
     while (q := part_path(first, len(out))).exists():
         out.append(q)
     return out
+
+
+def _schema_json(data: bytes) -> dict:
+    """A schema record's JSON Schema, or {} when it does not parse (a damaged record outside
+    any chunk has no CRC: its topic's messages still read)."""
+    try:
+        schema = json.loads(data)
+    except ValueError:
+        return {}
+    return schema if isinstance(schema, dict) else {}
 
 
 def read_records(path: str | Path, topic: str) -> list[dict]:
