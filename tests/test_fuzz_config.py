@@ -202,15 +202,71 @@ def _dotted(path: tuple) -> str:
     return text
 
 
+BOUNDS = ("gt", "ge", "lt", "le")
+
+
+def _bounded_fields(cls: type, data: Any, prefix: tuple = ()) -> list[tuple[tuple, type, dict]]:
+    """(path, int or float, metadata) of every bounded number the schema has for ``data``
+    (a tagged union: the option the data's ``type`` picks)."""
+    out = []
+    hints = _hints(cls)
+    data = data if isinstance(data, dict) else {}
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        options = [a for a in get_args(tp) if a is not type(None)] or [tp]
+        sections = [a for a in options if dataclasses.is_dataclass(a)]
+        sub = data.get(f.name)
+        if len(sections) > 1:
+            tag = sub.get("type") if isinstance(sub, dict) else None
+            sections = [a for a in sections if tag in get_args(_hints(a)["type"])]
+        if sections:
+            out.extend(_bounded_fields(sections[0], sub, (*prefix, f.name)))
+        elif any(k in f.metadata for k in BOUNDS):
+            number = int if int in options else float
+            out.append(((*prefix, f.name), number, dict(f.metadata)))
+    return out
+
+
+def _edges(number: type, meta: dict) -> list[float | int]:
+    """Values at, just inside and just outside each bound, and far beyond it."""
+    out: list[float | int] = []
+    for k in BOUNDS:
+        if k in meta:
+            b = meta[k]
+            if number is int:
+                out += [int(b), int(b) + 1, int(b) - 1, int(b) * 10 + 1, -abs(int(b)) - 1]
+            else:
+                b = float(b)
+                out += [b, math.nextafter(b, math.inf), math.nextafter(b, -math.inf)]
+                out += [b * 10 + 1, -abs(b) - 1, b * (1 + 1e-9)]
+    return out
+
+
+def _set(data: dict, path: tuple, value: Any) -> None:
+    node = data
+    for k in path[:-1]:
+        if not isinstance(node.get(k), dict):
+            node[k] = {}
+        node = node[k]
+    node[path[-1]] = value
+
+
 @st.composite
 def mutated(draw) -> tuple[str, Any]:
-    """(shipped config name, its data with 1-3 mutations: values replaced, keys removed,
-    renamed or added, schema keys set that the file leaves at their defaults)."""
+    """(shipped config name, its data with 1-3 mutations: numbers at and across their
+    bounds, values replaced by hostile ones, keys removed, renamed or added, schema keys set
+    that the file leaves at their defaults)."""
     name = draw(st.sampled_from(sorted(SHIPPED_DATA)))
     data = yaml.safe_load(SHIPPED_TEXT[name])  # a fresh copy
+    ops = ["edge"] * 3 + ["replace"] * 2 + ["delete", "rename", "add", "schema"]
     for _ in range(draw(st.integers(1, 3))):
         paths = _paths(data)
-        op = draw(st.sampled_from(["replace", "replace", "delete", "rename", "add", "schema"]))
+        op = draw(st.sampled_from(ops))
+        bounded = _bounded_fields(ExperimentConfig, data) if op == "edge" else []
+        if bounded:
+            path, number, meta = draw(st.sampled_from(bounded))
+            _set(data, path, draw(st.sampled_from(_edges(number, meta))))
+            continue
         if op == "schema":
             keys = draw(st.sampled_from(SCHEMA_PATHS)).split(".")
             node = data

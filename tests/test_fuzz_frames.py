@@ -40,6 +40,7 @@ PROTO = Protocol()
 DBC = cantools.database.load_string(DEFAULT_DBC.read_text(encoding="cp1252"), strict=True)
 OUR_IDS = sorted(PROTO.ids.values())
 NEAR_IDS = sorted({i + d for i in OUR_IDS for d in (-1, 0, 1)})
+FLOAT32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
 #: kinds the emulator adds through FrameDecoder.count (not the decoder's own verdicts)
 EMULATOR_KINDS = ("repeated_seq", "unexpected_seq", "wrong_mode")
 
@@ -48,16 +49,54 @@ def _std_id() -> st.SearchStrategy[int]:
     return st.one_of(st.sampled_from(NEAR_IDS), st.integers(0, 0x7FF))
 
 
+def _command_payload() -> st.SearchStrategy[bytes]:
+    """COMMAND bytes by field: float32 value (NaN and inf among them, or any 32 bits), seq,
+    mode byte, flag bits."""
+    value = st.one_of(
+        st.floats(width=32, allow_nan=True, allow_infinity=True).map(
+            lambda v: struct.pack("<f", v)
+        ),
+        st.sampled_from([math.nan, math.inf, -math.inf, FLOAT32_MAX, -FLOAT32_MAX, 3.84]).map(
+            lambda v: struct.pack("<f", v)
+        ),
+        st.binary(min_size=4, max_size=4),  # any bits: NaNs with payloads, denormals
+    )
+    return st.builds(
+        lambda v, seq, mode, bits: v + struct.pack("<HBB", seq, mode, bits),
+        value,
+        st.integers(0, 0xFFFF),
+        st.one_of(st.integers(0, 3), st.integers(0, 255)),
+        st.integers(0, 255),
+    )
+
+
+#: a payload of the right length for each message, drawn field by field where it matters
+PAYLOADS = {
+    "COMMAND": _command_payload(),
+    "SYNC": st.integers(0, 0xFFFF).map(lambda s: struct.pack("<H", s)),
+    "DAEMON_HEARTBEAT": st.builds(bytes, st.lists(st.integers(0, 7), min_size=2, max_size=2)),
+    "HEARTBEAT": st.builds(bytes, st.lists(st.integers(0, 7), min_size=2, max_size=2)),
+    "EMCY": st.one_of(
+        st.sampled_from(sorted(PROTO.choices("EMCY", "code").values())),
+        st.integers(0, 0xFFFF),
+    ).map(lambda c: struct.pack("<H", c)),
+    "ENCODER": st.binary(min_size=8, max_size=8),
+}
+assert set(PAYLOADS) == set(PROTO.ids)
+
+
 @st.composite
-def frames(draw, payload: st.SearchStrategy[bytes] | None = None) -> can.Message:
-    """A CAN frame as a bus might deliver it, well-formed or not (python-can's check off)."""
-    extended = draw(st.integers(0, 9)) == 0
-    arb = draw(st.integers(0, 0x1FFFFFFF)) if extended else draw(_std_id())
+def frames(draw) -> can.Message:
+    """A CAN frame as a bus might deliver it, well-formed or not (python-can's check off):
+    half aimed at one of our messages (its id, a payload of its length), half anywhere."""
     rare = st.integers(0, 14).map(lambda v: v == 0)
     remote, error, fd = draw(rare), draw(rare), draw(rare)
-    if payload is not None and draw(st.booleans()):
-        data = draw(payload)
+    extended = draw(st.integers(0, 9)) == 0
+    if draw(st.booleans()):
+        name = draw(st.sampled_from(sorted(PAYLOADS)))
+        arb, data = PROTO.ids[name], draw(PAYLOADS[name])
     else:
+        arb = draw(st.integers(0, 0x1FFFFFFF)) if extended else draw(_std_id())
         data = draw(st.binary(min_size=0, max_size=64 if fd else 8))
     dlc = len(data) if draw(st.integers(0, 4)) else draw(st.integers(0, 8))
     return can.Message(
@@ -70,29 +109,6 @@ def frames(draw, payload: st.SearchStrategy[bytes] | None = None) -> can.Message
         data=data,
         check=False,
     )
-
-
-def _command_payload() -> st.SearchStrategy[bytes]:
-    """COMMAND bytes by field: float32 value (any bits), seq, mode byte, flag bits."""
-    value = st.one_of(
-        st.floats(width=32, allow_nan=True, allow_infinity=True),
-        st.sampled_from([3.4028235e38, -3.4028235e38, 1e30, 3.84, 0.0, -0.0]),
-    )
-    return st.builds(
-        lambda v, seq, mode, bits: struct.pack("<fHBB", v, seq, mode, bits),
-        value,
-        st.integers(0, 0xFFFF),
-        st.one_of(st.integers(0, 3), st.integers(0, 255)),
-        st.integers(0, 255),
-    )
-
-
-PAYLOADS = st.one_of(
-    _command_payload(),
-    st.integers(0, 0xFFFF).map(lambda s: struct.pack("<H", s)),  # SYNC
-    st.binary(min_size=2, max_size=2),  # heartbeats, EMCY
-    st.binary(min_size=8, max_size=8),  # ENCODER
-)
 
 
 def _dbc_verdict(msg: can.Message, accept: tuple[str, ...]) -> str:
@@ -132,7 +148,7 @@ def _assert_in_dbc_ranges(name: str, values: dict) -> None:
 
 
 @fuzz(500)
-@given(st.lists(frames(PAYLOADS), min_size=1, max_size=20), st.sampled_from([RIG_RX, DAEMON_RX]))
+@given(st.lists(frames(), min_size=1, max_size=20), st.sampled_from([RIG_RX, DAEMON_RX]))
 def test_decoder_never_raises_and_decodes_within_the_dbc_or_counts(
     msgs: list[can.Message], accept: tuple[str, ...]
 ) -> None:
@@ -180,13 +196,14 @@ STEPS = st.one_of(
     st.tuples(
         st.just("command"),
         st.tuples(
-            st.floats(width=32, allow_nan=False) | st.sampled_from([3.84, -3.84, 1e30]),
+            st.floats(width=32, allow_nan=False, allow_infinity=False)
+            | st.sampled_from([3.84, -3.84, 1e30, FLOAT32_MAX, -FLOAT32_MAX]),
             st.integers(0, 2),
             st.integers(0, 1),
             st.integers(0, 1),
         ),
     ),
-    st.tuples(st.just("frame"), frames(PAYLOADS)),
+    st.tuples(st.just("frame"), frames()),
     st.tuples(st.just("wait"), st.sampled_from([0.0, 0.0005, 0.001, 0.03, 0.2])),
 )
 
@@ -235,8 +252,8 @@ def _feed(em: Emulator, exp: _Expected, msg: can.Message, now: float) -> int:
     return sum(1 for m in out if m.arbitration_id == ENCODER_ID)
 
 
-@fuzz(300)
-@given(st.lists(STEPS, min_size=1, max_size=60))
+@fuzz(400)
+@given(st.lists(STEPS, min_size=10, max_size=80))
 def test_emulator_handle_never_raises_keeps_the_plant_finite_and_counts_add_up(steps) -> None:
     em = Emulator(SETTINGS, PLANT, clock=lambda: 0.0, protocol=PROTO)
     assert em.plant.time_s == 0.0
