@@ -178,6 +178,8 @@ def _read_all(path: Path) -> tuple[Counter[Key], LogReader]:
     got = Counter((m.log_time_ns, m.publish_time_ns, m.data) for m in reader.messages())
     reader.channels()
     reader.metadata()
+    decoded = reader.by_topic()  # every payload through the JSON decoder
+    assert sum(map(len, decoded.values())) == sum(got.values())
     return got, reader
 
 
@@ -316,3 +318,27 @@ def test_a_damaged_schema_in_the_summary_is_caught_by_the_summary_crc(sim_logs, 
     assert reader.report.complete and not reader.report.indexed
     assert any("summary" in n for n in reader.report.notes)
     assert all(schema for _name, schema in reader.channels().values())  # the data section's
+
+
+def test_messages_of_a_damaged_channel_record_are_counted_not_dropped_silently(
+    sim_logs, work
+) -> None:
+    """Found by the long profile: a flip in a channel record's id (records outside chunks
+    have no CRC) plus one in the summary (so the file is walked) lost that channel's
+    messages with nothing reported."""
+    log = sim_logs["chunked"]
+    pos = 8
+    while True:  # the first channel record of the data section
+        op, n = struct.unpack_from("<BQ", log.data, pos)
+        if op == 0x04:
+            break
+        pos += 9 + n
+    crc_at = len(log.data) - 8 - 4  # the footer's summary CRC
+    path = work / "channel.mcap"
+    path.write_bytes(_apply(log.data, "flip", [(pos + 9, 0x40), (crc_at, 1)]))
+    got, reader = _read_all(path)
+    rep = reader.report
+    assert got != log.reference and not got - log.reference
+    assert rep.orphan_messages == sum((log.reference - got).values()) > 0
+    assert rep.bad_records >= rep.orphan_messages and "no known channel" in rep.summary()
+    assert log_info(path).recovery_note

@@ -77,7 +77,8 @@ class SalvageReport:
     last_log_time_ns: int | None = None
     torn_record: str = ""  # opcode name of the torn tail record, if any
     torn_chunk_span_ns: tuple[int, int] | None = None  # log times the torn chunk held
-    bad_records: int = 0  # records outside chunks that did not parse (skipped)
+    bad_records: int = 0  # records skipped: did not parse, or a message of no known channel
+    orphan_messages: int = 0  # of those, messages whose channel the file does not define
     skipped_bytes: int = 0  # bytes passed over to resynchronise after a bad record length
     messages_lost: dict[str, int] = field(default_factory=dict)  # in skipped chunks (by index)
     indexed: bool = False  # read through the summary's chunk index (a finished file)
@@ -117,7 +118,11 @@ class SalvageReport:
             per = ", ".join(f"{t} {n}" for t, n in sorted(self.messages_lost.items()))
             lines.append(f"  lost with them: {sum(self.messages_lost.values())} messages ({per})")
         if self.bad_records:
-            lines.append(f"  {self.bad_records} records did not parse (skipped)")
+            orphans = f", {self.orphan_messages} of them messages of no known channel"
+            lines.append(
+                f"  {self.bad_records} records skipped (did not parse"
+                f"{orphans if self.orphan_messages else ''})"
+            )
         if self.skipped_bytes:
             lines.append(f"  {self.skipped_bytes} bytes skipped to the next intact chunk")
         lines.extend(f"  {n}" for n in self.notes[:20])
@@ -416,7 +421,16 @@ def _messages(records: Iterable[object], report: SalvageReport) -> Iterator[obje
         if isinstance(rec, Channel):
             channels[rec.id] = rec.topic
         elif isinstance(rec, Message):
-            topic = channels.get(rec.channel_id, f"<channel {rec.channel_id}>")
+            topic = channels.get(rec.channel_id)
+            if topic is None:  # its channel record is damaged or gone: unusable, counted
+                report.bad_records += 1
+                report.orphan_messages += 1
+                if report.orphan_messages == 1:
+                    report.notes.append(
+                        f"messages of channel {rec.channel_id}, which the file does not "
+                        "define, skipped"
+                    )
+                continue
             report.messages[topic] = report.messages.get(topic, 0) + 1
             t = rec.log_time
             if report.first_log_time_ns is None or t < report.first_log_time_ns:
