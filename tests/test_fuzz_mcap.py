@@ -342,3 +342,23 @@ def test_messages_of_a_damaged_channel_record_are_counted_not_dropped_silently(
     assert rep.orphan_messages == sum((log.reference - got).values()) > 0
     assert rep.bad_records >= rep.orphan_messages and "no known channel" in rep.summary()
     assert log_info(path).recovery_note
+
+
+def test_a_record_misread_as_a_footer_resyncs_and_reports(sim_logs, work) -> None:
+    """Found by the long profile: a schema record's opcode flipped to FOOTER (0x03 -> 0x02)
+    ended the walk there, and `hil log info` called the file finished with nothing lost."""
+    log = sim_logs["zstd"]
+    pos = 8
+    while True:  # the first schema record of the data section
+        op, n = struct.unpack_from("<BQ", log.data, pos)
+        if op == 0x03:
+            break
+        pos += 9 + n
+    crc_at = len(log.data) - 8 - 4  # and the summary CRC, so that the file is walked
+    path = work / "footer.mcap"
+    path.write_bytes(_apply(log.data, "flip", [(pos, 1), (crc_at, 1)]))
+    got, reader = _read_all(path)
+    assert not got - log.reference and _damage_reported(reader.report)
+    assert reader.report.skipped_bytes > 0 and reader.report.complete
+    info = log_info(path)
+    assert info.recovery_note and "FOOTER" in info.recovery_note

@@ -124,7 +124,9 @@ class SalvageReport:
                 f"{orphans if self.orphan_messages else ''})"
             )
         if self.skipped_bytes:
-            lines.append(f"  {self.skipped_bytes} bytes skipped to the next intact chunk")
+            lines.append(
+                f"  {self.skipped_bytes} bytes skipped to the next intact chunk (or the footer)"
+            )
         lines.extend(f"  {n}" for n in self.notes[:20])
         return "\n".join(lines)
 
@@ -318,17 +320,26 @@ def _index_counts(f, ci) -> dict[int, int]:
 
 def _walk(f, size: int, report: SalvageReport) -> Iterator[object]:
     """Record by record from byte 8 (an unfinished file, or a finished one without summary)."""
+    footer_at = size - _FOOTER_TAIL if is_complete(f.name) else None  # a finished file's
     pos = report.good_bytes = 8
     f.seek(pos)
     while pos + 9 <= size:
         opcode, length = _OPHEAD.unpack(f.read(9))
-        if pos + 9 + length > size or opcode == 0:
+        lost = pos + 9 + length > size or not 0 < opcode <= _MAX_OPCODE  # framing lost
+        if opcode == Opcode.FOOTER and not lost:  # a footer is followed by the magic
+            f.seek(pos + 9 + length)
+            lost = f.read(8) != MAGIC
+            f.seek(pos + 9)
+        if lost:
             nxt = _next_chunk(f, pos + 1, size)
+            what = "the chunk"
+            if nxt is None and footer_at is not None and pos < footer_at:
+                nxt, what = footer_at, "the footer"  # the middle is lost, the end is not
             if nxt is not None:
                 report.skipped_bytes += nxt - pos
                 report.notes.append(
                     f"bad {_opname(opcode)} record at byte {pos} (length {length}): "
-                    f"resumed at the chunk at byte {nxt}"
+                    f"resumed at {what} at byte {nxt}"
                 )
                 pos = nxt
                 f.seek(pos)
@@ -380,6 +391,8 @@ def _walk(f, size: int, report: SalvageReport) -> Iterator[object]:
 
 
 _COMPRESSIONS = (b"", b"zstd", b"lz4")
+#: the highest opcode the MCAP spec defines (DATA_END); anything above: the framing is lost
+_MAX_OPCODE = max(Opcode)
 
 
 def _next_chunk(f, start: int, size: int) -> int | None:
