@@ -254,7 +254,7 @@ def test_killing_the_writer_mid_run_fails_the_run(tmp_path: Path, sig: signal.Si
     assert "Traceback" not in err, err[-3000:]
     s = json.loads(out)
     assert s["state"] == "fault" and "log writer is dead" in s["reason"], s
-    assert s["log_complete"] is False and s["log_dropped"] > 1000, s
+    assert s["log_complete"] is False and s["log_dropped"] > 0, s  # the FAULT stops it within 1 s
     assert "writer" in s["log_error"]
     assert proc.returncode == 1
     (log,) = (tmp_path / "logs").glob("*.mcap")
