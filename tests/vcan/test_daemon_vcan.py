@@ -140,7 +140,7 @@ def test_lockstep_run_against_hil_emulate_and_a_second_run_resets_the_latch(
         assert all(c["state"] == "running" for c in cyc[:300])
         assert all(c["state"] == "stopping" for c in cyc[300:-1]) and cyc[-1]["state"] == "stopped"
         cmds = _commands(by)
-        assert cmds[-1]["data"][6] == 0 and len(cmds) == 451
+        assert cmds[-1]["data"][6] == 0 and len(cmds) == 450  # the stopped cycle sent mode 0
         assert len(by["/can/rx"]) >= 300 and by["/hil/config"] and by["/hil/stats"]
         # the first run is gone: the rig's command watchdog trips and latches (its
         # heartbeat says fault until a reset edge)
