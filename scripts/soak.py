@@ -46,14 +46,17 @@ def soak(seconds: float, config: str | None, log_dir: Path) -> dict:
     samples: list[tuple[float, int]] = []
     states: set[str] = set()
     t0 = time.monotonic()
+    last_change = last_line = -1
     with CtlClient(sock, timeout_s=10.0) as c:
         while (t := time.monotonic() - t0) < seconds:
             st = c.request({"cmd": "status"})
             states.add(st["state"])
             samples.append((t, rss_kb(proc.pid)))
-            if int(t) % 30 == 0:
-                c.request({"cmd": "setpoint", "value": 30.0 + 20.0 * ((int(t) // 30) % 3)})
-            if int(t) % 60 == 0:
+            if int(t) // 30 != last_change:
+                last_change = int(t) // 30
+                c.request({"cmd": "setpoint", "value": 30.0 + 20.0 * (last_change % 3)})
+            if int(t) // 60 != last_line:
+                last_line = int(t) // 60
                 print(
                     f"soak {t:5.0f} s: {st['state']}, RSS {samples[-1][1] / 1024:.1f} MB",
                     flush=True,
