@@ -243,9 +243,12 @@ def test_operated_daemon_on_vcan_survives_a_dead_rig(vcan_channel, tmp_path) -> 
         vcan_channel,
         "operated",
         5.0,
-        period_s=0.01,
-        encoder_timeout_s=0.008,
-        max_missed_cycles=200,
+        # 50 Hz and a wide miss limit: in the VM a cycle costs ~13 ms (Python ~6x slower),
+        # and skipped deadlines count as missing ENCODERs; the dead rig is found by its
+        # silent HEARTBEAT (2 s) long before 1000 misses
+        period_s=0.02,
+        encoder_timeout_s=0.015,
+        max_missed_cycles=1000,
     )
     data = yaml.safe_load(cfg.read_text())
     data["operation"] = {"rig_heartbeat_timeout_s": 2.0, "stop_ramp_rad_s2": 200.0}
@@ -289,7 +292,7 @@ def test_operated_daemon_on_vcan_survives_a_dead_rig(vcan_channel, tmp_path) -> 
         emu.kill()
         emu.wait()
         st = _wait_state(sock, "fault", timeout=120)
-        assert "HEARTBEAT" in st["cause"] or "ENCODER" in st["cause"], st
+        assert "HEARTBEAT" in st["cause"], st
         watcher = Watcher(vcan_channel, COMMAND)
         assert int(watcher.wait(COMMAND, timeout=60)["mode"]) == 0  # zeros, and still sending
         watcher.close()
