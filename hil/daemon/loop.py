@@ -103,10 +103,11 @@ class ControlLoop:
         self.sink = sink or NullSink()
         if self.lockstep and hasattr(self.sink, "put_wait"):  # no deadlines: lose nothing
             self._put = lambda topic, rec, t=None: self.sink.put_wait(topic, rec, t, 1.0)
-            self._put_many = lambda items: self.sink.put_many_wait(items, 1.0)
+            many = getattr(self.sink, "put_many_wait", None)
+            self._put_many = (lambda items: many(items, 1.0)) if many else self._put_each
         else:
             self._put = self.sink.put
-            self._put_many = self.sink.put_many
+            self._put_many = getattr(self.sink, "put_many", None) or self._put_each
         #: a cycle's frame and cycle records, handed to the sink in one put_many
         self._batch: list[tuple[str, dict, int | None]] = []
         self.should_stop = should_stop or (lambda: False)
@@ -185,6 +186,11 @@ class ControlLoop:
         self._batch.append(
             (CAN_TX if direction == "tx" else CAN_RX, frame_record(msg, direction), self._log_time)
         )
+
+    def _put_each(self, items) -> None:
+        """A sink with ``put`` only (a test's list): the batch one record at a time."""
+        for topic, rec, t in items:
+            self._put(topic, rec, t)
 
     def _hand_off(self) -> None:
         """The batch to the sink: one hand-off per cycle (and one after the stop)."""
