@@ -93,7 +93,12 @@ class Client:
         return self.reply()
 
     def at_eof(self) -> bool:
-        return self.file.read(1) == b""
+        """The server closed the connection: EOF, or a reset (a close with unread data sends
+        RST instead of FIN, as it may when the server shuts a half-sent request)."""
+        try:
+            return self.file.read(1) == b""
+        except ConnectionResetError:
+            return True
 
     def close(self) -> None:
         self.file.close()

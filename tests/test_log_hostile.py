@@ -306,7 +306,13 @@ def test_a_full_disk_mid_run_fails_the_run_without_a_traceback(tmp_path: Path) -
         out, err = proc.communicate(timeout=180)
     assert "Traceback" not in err, err[-3000:]
     s = json.loads(out)
-    assert s["log_complete"] is False and "No space left" in s["log_error"], s
+    # either the daemon's once-a-second check saw the disk nearly full first (a FAULT, the
+    # log closed complete: tests/test_disk_full.py) or the writer hit ENOSPC (the log
+    # incomplete, said so); both fail the run with status 1 and no traceback
+    if s["log_complete"]:
+        assert s["state"] == "fault" and "nearly full" in s["reason"], s
+    else:
+        assert "No space left" in s["log_error"], s
     assert proc.returncode == 1
 
 
