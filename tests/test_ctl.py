@@ -93,12 +93,16 @@ class Client:
         return self.reply()
 
     def at_eof(self) -> bool:
-        """The server closed the connection: EOF, or a reset (a close with unread data sends
-        RST instead of FIN, as it may when the server shuts a half-sent request)."""
+        """The server closed the connection: EOF after whatever it still sent (a last error
+        reply to a half-sent request), or a reset (a close with unread data sends RST instead
+        of FIN); False if it stays open (the read times out)."""
         try:
-            return self.file.read(1) == b""
+            self.file.read()  # to EOF
+            return True
         except ConnectionResetError:
             return True
+        except TimeoutError:
+            return False
 
     def close(self) -> None:
         self.file.close()
