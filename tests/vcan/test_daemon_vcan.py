@@ -37,6 +37,9 @@ def write_config(tmp_path: Path, channel: str, name: str, watchdog_s: float, **t
     data["bus"] = {"interface": "socketcan", "channel": channel}
     data["rig"].update(watchdog_s=watchdog_s, sync_timeout_s=5.0)
     data["timing"].update(timing)
+    # the rig's HEARTBEAT is timed on the wall clock: a VM on a loaded host stalls the
+    # emulator for longer than the default 0.5 s, which is a FAULT (a test of its own)
+    data["operation"] = {"rig_heartbeat_timeout_s": 5.0}
     data["logging"] = {"dir": str(tmp_path / "logs")}
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data))
