@@ -234,12 +234,12 @@ def test_malformed_frames_are_counted_and_dropped():
     assert res.encoder_missing == 2
 
 
-def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
-    """The emulator trips its watchdog (latched fault) before the loop starts; the loop
-    sends fault_reset 0 then 1, sees the fault clear, then enables and runs."""
+def _latched_rig():
+    """An in-process rig whose command watchdog has tripped (a latched fault) before any
+    loop starts: one SYNC and a valid COMMAND arm the watchdog, then silence past
+    rig.watchdog_s. Returns (cfg, clock, proto, rig)."""
     from drivers.protocol import Protocol
     from hil.daemon.inprocess_rig import InProcessRig
-    from hil.daemon.loop import ControlLoop
     from hil.daemon.timing import SimulatedClock
 
     cfg = load_config(STABLE)
@@ -257,6 +257,15 @@ def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
     clock.sleep_until(round((cfg.rig.watchdog_s + 0.01) * 1e9))
     rig.send(proto.message("SYNC", {"seq": 8}))
     assert rig.emulator.fault
+    return cfg, clock, proto, rig
+
+
+def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
+    """The emulator trips its watchdog (latched fault) before the loop starts; the loop
+    sends fault_reset 0 then 1, sees the fault clear, then enables and runs."""
+    from hil.daemon.loop import ControlLoop
+
+    cfg, clock, proto, rig = _latched_rig()
     while rig.recv(0) is not None:
         pass
     clock2_start = clock.now_ns()
@@ -290,26 +299,10 @@ def test_a_latched_rig_fault_is_cleared_by_the_reset_edge_before_enabling():
 
 def test_a_latched_rig_fault_is_not_reset_without_arming():
     """Starting is not arming: the latched fault stays, the drive stays off, state ready."""
-    from drivers.protocol import Protocol
     from hil.daemon.cycle import State
-    from hil.daemon.inprocess_rig import InProcessRig
     from hil.daemon.loop import ControlLoop
-    from hil.daemon.timing import SimulatedClock
 
-    cfg = load_config(STABLE)
-    clock = SimulatedClock()
-    proto = Protocol()
-    rig = InProcessRig(cfg, clock, protocol=proto)
-    rig.send(proto.message("SYNC", {"seq": 7}))
-    rig.send(
-        proto.message(
-            "COMMAND",
-            {"value": 0.0, "seq": 7, "mode": 1, "enable": 1, "fault_reset": 0, "saturated": 0},
-        )
-    )
-    clock.sleep_until(round((cfg.rig.watchdog_s + 0.01) * 1e9))
-    rig.send(proto.message("SYNC", {"seq": 8}))
-    assert rig.emulator.fault
+    cfg, clock, proto, rig = _latched_rig()
     loop = ControlLoop(cfg, rig, clock, duration_s=0.2, protocol=proto, answers_synchronously=True)
     res = loop.run()
     rig.shutdown()
