@@ -132,7 +132,10 @@ def test_wheel_contents(wheel: Path) -> None:
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
     requires = [line for line in metadata.splitlines() if line.startswith("Requires-Dist:")]
     assert any("zstandard" in r for r in requires) and any("lz4" in r for r in requires)
-    assert not any("matplotlib" in r for r in requires)
+    # matplotlib and foxglove-sdk only through the report/live extras, never a hard dependency
+    hard = [r for r in requires if "extra ==" not in r]
+    assert not any("matplotlib" in r or "foxglove" in r for r in hard)
+    assert any("matplotlib" in r and 'extra == "report"' in r for r in requires)
 
 
 def test_imports_come_from_the_new_venv(run, venv: Path) -> None:

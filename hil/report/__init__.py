@@ -1,0 +1,1 @@
+"""`hil report`: the figures, step metrics and HTML page a controls engineer reads a run by."""
