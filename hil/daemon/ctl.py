@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil.daemon.rig_lock import runtime_dir
 from hil.schema import ConfigError, convert, short_repr
 
 #: the longest request line (a reloaded config is at most 1 MiB, JSON-escaped it can double)
@@ -350,16 +351,12 @@ def default_socket_path(instance: str | None = None) -> Path:
     if explicit:
         return Path(explicit)
     name = f"{instance or 'hil'}.sock"
-    runtime = os.environ.get("RUNTIME_DIRECTORY", "").split(":")[0]
-    if os.path.isabs(runtime):
-        return Path(runtime) / name
+    if os.path.isabs(os.environ.get("RUNTIME_DIRECTORY", "").split(":")[0]):
+        return runtime_dir() / name
     service = SERVICE_RUNTIME_DIR / name  # the systemd unit's, seen from an operator's shell
     if instance is not None and service.exists():
         return service
-    xdg = os.environ.get("XDG_RUNTIME_DIR", "")
-    if os.path.isabs(xdg):
-        return Path(xdg) / "hil" / name
-    return Path(f"/tmp/hil-{os.geteuid()}") / name
+    return runtime_dir() / name
 
 
 def check_path_length(path: Path) -> None:
