@@ -144,9 +144,7 @@ BATTERY = load_battery()
 
 def reader_writer_test() -> type:
     """``ReaderWriterTest`` (the module deletes its name; python-can's own subclasses keep it)."""
-    return next(
-        c for c in BATTERY.TestBlfFileFormat.__mro__ if c.__name__ == "ReaderWriterTest"
-    )
+    return next(c for c in BATTERY.TestBlfFileFormat.__mro__ if c.__name__ == "ReaderWriterTest")
 
 
 class TestMcapFileFormat(reader_writer_test()):

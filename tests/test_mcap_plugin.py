@@ -1,7 +1,9 @@
-"""The python-can `.mcap` plugin without a bus: entry points, Logger/LogReader, killed files."""
+"""The python-can `.mcap` plugin without a bus: entry points, Logger/LogReader, killed files,
+overwrite and append, gzip and file objects (python-can's own battery: test_can_plugin_battery)."""
 
 from __future__ import annotations
 
+import io
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -11,6 +13,7 @@ import pytest
 from hil import mcapio
 from hil.mcapio import schemas
 from hil.mcapio.can_plugin import MCAPReader, MCAPWriter, frame_from_record, frame_record
+from hil.mcapio.filewriter import McapFile
 
 
 def frames() -> list[can.Message]:
@@ -115,13 +118,104 @@ def test_player_reads_a_killed_loggers_file(tmp_path: Path) -> None:
     assert all(same(a, b) for a, b in zip(frames(), got, strict=False))
 
 
-def test_writer_refuses_append_and_existing_files(tmp_path: Path) -> None:
+def write(path: Path | str, msgs: list[can.Message], **kwargs: object) -> None:
+    with can.Logger(str(path), **kwargs) as w:
+        for m in msgs:
+            w(m)
+
+
+def read(path: Path | str) -> list[can.Message]:
+    with can.LogReader(str(path)) as r:
+        return list(r)
+
+
+def all_same(a: list[can.Message], b: list[can.Message]) -> bool:
+    return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_writer_overwrites_an_existing_file(tmp_path: Path) -> None:
     path = tmp_path / "x.mcap"
-    with pytest.raises(ValueError, match="append"):
-        can.Logger(str(path), append=True)
-    MCAPWriter(str(path)).stop()
-    with pytest.raises(FileExistsError):
-        MCAPWriter(str(path))
+    write(path, frames()[:50])
+    write(path, frames()[50:60])
+    assert all_same(read(path), frames()[50:60])
+
+
+def test_append_keeps_the_old_frames_and_replaces_the_file_on_stop(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+    sent = frames()
+    write(path, sent[:150])
+    before = path.read_bytes()
+    w = can.Logger(str(path), append=True)
+    for m in sent[150:]:
+        w(m)
+    assert path.read_bytes() == before  # untouched until stop()
+    assert (tmp_path / "x.mcap.append-tmp").exists()
+    w.stop()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.mcap"]
+    assert all_same(read(path), sent)
+    assert w.file_size() == path.stat().st_size
+    log = mcapio.LogReader(path)
+    assert log.complete and "python-can plugin" in log.metadata()["hil"]["writer"]
+    assert [m.sequence for m in log.messages(["/can/tx"])] == list(
+        range(sum(not m.is_rx for m in sent))
+    )
+
+
+def test_append_to_a_missing_or_empty_file_writes_it(tmp_path: Path) -> None:
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    for name in ("missing.mcap", "empty.mcap"):
+        write(tmp_path / name, frames()[:5], append=True)
+        assert all_same(read(tmp_path / name), frames()[:5])
+
+
+def _unchanged_after(path: Path, exc: type[BaseException], match: str, **kwargs: object) -> None:
+    """Appending to ``path`` raises ``exc`` and leaves the folder's files as they were."""
+    before = {p.name: p.read_bytes() for p in path.parent.iterdir()}
+    with pytest.raises(exc, match=match):
+        MCAPWriter(path, append=True, **kwargs)
+    assert {p.name: p.read_bytes() for p in path.parent.iterdir()} == before
+
+
+def test_append_refuses_a_daemon_log(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with open(path, "wb") as f:
+        mf = McapFile(f)
+        mf.write("/hil/cycle", {"seq": 0, "speed_rad_s": 1.0}, 1)
+        mf.write("/can/rx", frame_record(frames()[1]), 2)
+        mf.finish()
+    _unchanged_after(path, ValueError, "/hil/cycle besides /can/rx and /can/tx")
+
+
+def test_append_refuses_a_killed_file_and_a_leftover_append(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+    with MCAPWriter(path, flush_interval_s=1e-9) as w:
+        for m in frames():
+            w(m)
+    whole = path.read_bytes()
+    path.write_bytes(whole[: len(whole) // 2])
+    _unchanged_after(path, ValueError, "not finished.*hil log recover")
+    path.write_bytes(whole)
+    (tmp_path / "x.mcap.append-tmp").write_bytes(b"frames of an interrupted append")
+    _unchanged_after(path, FileExistsError, "interrupted")
+
+
+def test_append_refuses_a_file_object(tmp_path: Path) -> None:
+    with open(tmp_path / "x.mcap", "wb") as f, pytest.raises(ValueError, match="needs a path"):
+        MCAPWriter(f, append=True)
+
+
+def test_gzip_and_in_memory_files(tmp_path: Path) -> None:
+    """python-can's ``.mcap.gz`` wrapper both ways, and a reader over a BytesIO (closed)."""
+    path = tmp_path / "bus.mcap.gz"
+    write(path, frames())
+    assert path.read_bytes()[:2] == b"\x1f\x8b"  # gzip
+    assert all_same(read(path), frames())
+    plain = tmp_path / "bus.mcap"
+    write(plain, frames())
+    buf = io.BytesIO(plain.read_bytes())
+    with MCAPReader(buf) as r:
+        got = list(r)
+    assert all_same(got, frames()) and buf.closed
 
 
 def _default_stop_signals() -> None:
@@ -165,3 +259,15 @@ def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
     log = mcapio.LogReader(path)
     assert log.complete and list(log.messages()) == []
     assert "python-can plugin" in log.metadata()["hil"]["writer"]
+
+
+def test_append_keeps_the_metadata_and_the_new_writer_wins(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+    with open(path, "wb") as f:
+        mf = McapFile(f, metadata={"rig": {"bench": "B2"}, "hil": {"writer": "old"}})
+        mf.write("/can/tx", frame_record(frames()[0]), 1)
+        mf.finish()
+    write(path, frames()[1:3], append=True)
+    meta = mcapio.LogReader(path).metadata()
+    assert meta["rig"] == {"bench": "B2"} and "python-can plugin" in meta["hil"]["writer"]
+    assert all_same(read(path), frames()[:3])
