@@ -66,20 +66,31 @@ def _unavailable(why: str) -> None:
     pytest.skip(msg, allow_module_level=True)
 
 
-def _download(version: str, dest: Path) -> None:
-    """``pip download`` the sdist of python-can ``version`` to ``dest`` (atomic rename)."""
+def _download(version: str, sha256: str, dest: Path) -> None:
+    """``pip download`` the sdist of python-can ``version`` to ``dest`` (atomic rename).
+
+    pip checks ``sha256`` (``--require-hashes``) before it builds the sdist's metadata, so no
+    code from an archive that is not the pinned one runs; a mismatch fails, never skips.
+    """
     dest.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=dest.parent) as tmp:
+        req = Path(tmp) / "requirements.txt"
+        req.write_text(f"python-can=={version} --hash=sha256:{sha256}\n")
         cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary",
-               "python-can", "--disable-pip-version-check", "-q", "-d", tmp,
-               f"python-can=={version}"]  # fmt: skip
+               "python-can", "--require-hashes", "--disable-pip-version-check", "-q",
+               "-d", tmp, "-r", str(req)]  # fmt: skip
         try:
             r = subprocess.run(cmd, capture_output=True, text=True, timeout=PIP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
             _unavailable(f"`pip download python-can=={version}` took over {PIP_TIMEOUT_S} s")
         got = Path(tmp) / dest.name
+        out = (r.stderr or r.stdout).strip()
+        if "DO NOT MATCH THE HASHES" in out:
+            pytest.fail(
+                f"PyPI's python-can {version} sdist is not the pinned one:\n{out}", pytrace=False
+            )
         if r.returncode != 0 or not got.exists():
-            tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-3:])
+            tail = "\n".join(out.splitlines()[-3:])
             _unavailable(f"`pip download python-can=={version}` failed: {tail}")
         os.replace(got, dest)
 
@@ -98,7 +109,7 @@ def verified_sdist() -> Path:
         )
     path = cache_dir() / name
     if not (path.exists() and sha256_of(path) == pins[name]):
-        _download(version, path)
+        _download(version, pins[name], path)
     digest = sha256_of(path)
     if digest != pins[name]:
         pytest.fail(f"{path}: sha256 {digest}, pinned {pins[name]} ({PIN_FILE})", pytrace=False)
