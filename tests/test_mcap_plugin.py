@@ -4,6 +4,7 @@ overwrite and append, gzip and file objects (python-can's own battery: test_can_
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -218,6 +219,9 @@ def test_gzip_and_in_memory_files(tmp_path: Path) -> None:
     assert all_same(got, frames()) and buf.closed
 
 
+WRITER = b"python-can plugin hil.mcapio.can_plugin.MCAPWriter"  # in the file's metadata
+
+
 def _default_stop_signals() -> None:
     """In the child, before exec: SIGINT and SIGTERM at their defaults, unblocked.
 
@@ -232,17 +236,18 @@ def _default_stop_signals() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
 
 
-def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
-    """The real `python -m can.logger -f x.mcap` process (virtual bus: no frames, no vcan)."""
+def _can_logger(path: Path, *args: str, ready: Callable[[], bool]) -> None:
+    """Run `python -m can.logger ... -f path` (virtual bus) until ``ready()``, then stop it
+    with SIGINT, as Ctrl-C does; it must exit 0."""
     import os
     import signal
     import subprocess
     import sys
     import time
 
-    path = tmp_path / "logger.mcap"
+    cmd = [sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "hil-test", *args]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "hil-test", "-f", str(path)],
+        [*cmd, "-f", str(path)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -250,15 +255,33 @@ def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
         preexec_fn=_default_stop_signals,  # SIGINT must raise KeyboardInterrupt in the child
     )
     deadline = time.monotonic() + 60
-    while not (path.exists() and path.stat().st_size > 0):
+    while not ready():
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[0]
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out
+
+
+def test_python_m_can_logger_writes_a_finished_mcap(tmp_path: Path) -> None:
+    """The real `python -m can.logger -f x.mcap` process (virtual bus: no frames, no vcan)."""
+    path = tmp_path / "logger.mcap"
+    _can_logger(path, ready=lambda: path.exists() and path.stat().st_size > 0)
     log = mcapio.LogReader(path)
     assert log.complete and list(log.messages()) == []
     assert "python-can plugin" in log.metadata()["hil"]["writer"]
+
+
+def test_python_m_can_logger_appends(tmp_path: Path) -> None:
+    """`python -m can.logger -a -f x.mcap` keeps the frames already in x.mcap."""
+    path = tmp_path / "logger.mcap"
+    write(path, frames())
+    tmp = tmp_path / "logger.mcap.append-tmp"
+    # running once the writer's own metadata follows the copied one (a SIGINT during the copy
+    # stops the logger before it runs, and leaves the file as it was)
+    _can_logger(path, "-a", ready=lambda: tmp.exists() and tmp.read_bytes().count(WRITER) == 2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["logger.mcap"]
+    assert mcapio.LogReader(path).complete and all_same(read(path), frames())
 
 
 def test_append_keeps_the_metadata_and_the_new_writer_wins(tmp_path: Path) -> None:
@@ -271,3 +294,20 @@ def test_append_keeps_the_metadata_and_the_new_writer_wins(tmp_path: Path) -> No
     meta = mcapio.LogReader(path).metadata()
     assert meta["rig"] == {"bench": "B2"} and "python-can plugin" in meta["hil"]["writer"]
     assert all_same(read(path), frames()[:3])
+
+
+def test_ctrl_c_during_the_append_copy_leaves_the_file_as_it_was(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from hil.mcapio import can_plugin
+
+    path = tmp_path / "x.mcap"
+    write(path, frames())
+    copy = can_plugin._copy_can_log
+
+    def interrupted(base: Path, mf: McapFile) -> None:
+        copy(base, mf)  # the copy is written, then Ctrl-C
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(can_plugin, "_copy_can_log", interrupted)
+    _unchanged_after(path, KeyboardInterrupt, "")

@@ -111,22 +111,21 @@ class MCAPWriter(BinaryIOMessageWriter):
         self._replaces = base
         super().__init__(_append_tmp(base) if base else file, mode="xb" if base else "wb")
         self._stopped = False
-        self._mf = McapFile(
-            self.file, compression=compression, flush_interval_s=float(flush_interval_s)
-        )
+        try:
+            self._start(base, compression, float(flush_interval_s))
+        except BaseException:  # a refused append, or Ctrl-C during the copy: nothing left
+            if base is not None:
+                self.file.close()
+                Path(self.file.name).unlink(missing_ok=True)
+            raise
+
+    def _start(self, base: Path | None, compression: str, flush_interval_s: float) -> None:
+        """Header, the appended file's metadata and frames if any, then this writer's own."""
+        self._mf = McapFile(self.file, compression=compression, flush_interval_s=flush_interval_s)
         if base is not None:
-            self._carry_over(base)
+            _copy_can_log(base, self._mf)
         self._mf.add_metadata("hil", _writer_metadata())  # after the copied ones: it wins
         self._mf.flush()  # header and metadata on disk at once: the file is "open" to others
-
-    def _carry_over(self, base: Path) -> None:
-        """Copy ``base``'s metadata and frames into this file, or remove it and raise."""
-        try:
-            _copy_can_log(base, self._mf)
-        except BaseException:
-            self.file.close()
-            Path(self.file.name).unlink(missing_ok=True)
-            raise
 
     def on_message_received(self, msg: can.Message) -> None:
         t = int(msg.timestamp * 1e9) if msg.timestamp > 0 else time.time_ns()
