@@ -169,7 +169,9 @@ def test_append_to_a_missing_or_empty_file_writes_it(tmp_path: Path) -> None:
         assert all_same(read(tmp_path / name), frames()[:5])
 
 
-def _unchanged_after(path: Path, exc: type[BaseException], match: str, **kwargs: object) -> None:
+def _unchanged_after(
+    path: Path, exc: type[BaseException], match: str | None, **kwargs: object
+) -> None:
     """Appending to ``path`` raises ``exc`` and leaves the folder's files as they were."""
     before = {p.name: p.read_bytes() for p in path.parent.iterdir()}
     with pytest.raises(exc, match=match):
@@ -310,4 +312,4 @@ def test_ctrl_c_during_the_append_copy_leaves_the_file_as_it_was(
         raise KeyboardInterrupt
 
     monkeypatch.setattr(can_plugin, "_copy_can_log", interrupted)
-    _unchanged_after(path, KeyboardInterrupt, "")
+    _unchanged_after(path, KeyboardInterrupt, None)
