@@ -146,11 +146,12 @@ def test_append_keeps_the_old_frames_and_replaces_the_file_on_stop(tmp_path: Pat
     sent = frames()
     write(path, sent[:150])
     before = path.read_bytes()
-    w = can.Logger(str(path), append=True)
+    w = can.Logger(str(path), append=True, flush_interval_s=1e-9)  # a chunk per frame
     for m in sent[150:]:
         w(m)
     assert path.read_bytes() == before  # untouched until stop()
-    assert (tmp_path / "x.mcap.append-tmp").exists()
+    killed = read(tmp_path / "x.append-tmp.mcap")  # what a killed append leaves: old and new
+    assert len(killed) >= len(sent) - 1 and all_same(killed, sent[: len(killed)])
     w.stop()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.mcap"]
     assert all_same(read(path), sent)
@@ -189,7 +190,20 @@ def test_append_refuses_a_daemon_log(tmp_path: Path) -> None:
     _unchanged_after(path, ValueError, "/hil/cycle besides /can/rx and /can/tx")
 
 
-def test_append_refuses_a_killed_file_and_a_leftover_append(tmp_path: Path) -> None:
+def _with_a_bad_chunk(mcap: bytes) -> bytes:
+    """``mcap`` with 16 bytes in the middle of its third chunk flipped (the index intact)."""
+    from mcap.reader import SeekingReader
+
+    summary = SeekingReader(io.BytesIO(mcap)).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 3
+    ci = summary.chunk_indexes[2]
+    mid = ci.chunk_start_offset + ci.chunk_length // 2
+    data = bytearray(mcap)
+    data[mid : mid + 16] = bytes(b ^ 0xA5 for b in data[mid : mid + 16])
+    return bytes(data)
+
+
+def test_append_refuses_a_killed_or_damaged_file_and_a_leftover_append(tmp_path: Path) -> None:
     path = tmp_path / "x.mcap"
     with MCAPWriter(path, flush_interval_s=1e-9) as w:
         for m in frames():
@@ -197,8 +211,10 @@ def test_append_refuses_a_killed_file_and_a_leftover_append(tmp_path: Path) -> N
     whole = path.read_bytes()
     path.write_bytes(whole[: len(whole) // 2])
     _unchanged_after(path, ValueError, "not finished.*hil log recover")
+    path.write_bytes(_with_a_bad_chunk(whole))
+    _unchanged_after(path, ValueError, "(?s)damaged.*1 chunk failed")
     path.write_bytes(whole)
-    (tmp_path / "x.mcap.append-tmp").write_bytes(b"frames of an interrupted append")
+    (tmp_path / "x.append-tmp.mcap").write_bytes(b"frames of an interrupted append")
     _unchanged_after(path, FileExistsError, "interrupted")
 
 
@@ -278,7 +294,7 @@ def test_python_m_can_logger_appends(tmp_path: Path) -> None:
     """`python -m can.logger -a -f x.mcap` keeps the frames already in x.mcap."""
     path = tmp_path / "logger.mcap"
     write(path, frames())
-    tmp = tmp_path / "logger.mcap.append-tmp"
+    tmp = tmp_path / "logger.append-tmp.mcap"
     # running once the writer's own metadata follows the copied one (a SIGINT during the copy
     # stops the logger before it runs, and leaves the file as it was)
     _can_logger(path, "-a", ready=lambda: tmp.exists() and tmp.read_bytes().count(WRITER) == 2)

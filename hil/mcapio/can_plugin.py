@@ -90,12 +90,12 @@ class MCAPWriter(BinaryIOMessageWriter):
 
     ``file``: a path (created or overwritten) or a binary file object open for writing;
     ``stop()`` writes the index and closes either. ``append=True`` (a path only) keeps an
-    existing finished CAN log's frames and metadata: they are copied into ``NAME.append-tmp``
-    beside it, new frames follow, and ``stop()`` renames that over ``NAME``. Until then
-    ``NAME`` is untouched; a killed append leaves its frames, old and new, in
-    ``NAME.append-tmp`` (readable through the recovery path). A missing or empty ``NAME``
-    is simply written. A file with other topics (a daemon log), attachments, or not
-    finished or damaged (``hil log recover`` it first) is refused with ``ValueError``.
+    existing finished CAN log's frames and metadata: they are copied into a file beside it
+    (``x.mcap`` -> ``x.append-tmp.mcap``), new frames follow, and ``stop()`` renames that over
+    ``x.mcap``. Until then ``x.mcap`` is untouched; a killed append leaves its frames, old and
+    new, in ``x.append-tmp.mcap`` (it reads like any killed log). A missing or empty file is
+    simply written. A file with other topics (a daemon log), attachments, or not finished or
+    damaged (``hil log recover`` it first) is refused with ``ValueError``.
     """
 
     def __init__(
@@ -136,7 +136,7 @@ class MCAPWriter(BinaryIOMessageWriter):
         return self._mf.tell()
 
     def stop(self) -> None:
-        """Write the index and footer, close the file; an append then replaces ``NAME``."""
+        """Write the index and footer, close the file; an append then replaces the old file."""
         if self._stopped:
             return
         self._stopped = True
@@ -163,7 +163,7 @@ def _append_base(file: str | os.PathLike[str] | BinaryIO) -> Path | None:
 
 
 def _append_tmp(base: Path) -> Path:
-    tmp = base.with_name(base.name + ".append-tmp")
+    tmp = base.with_name(f"{base.stem}.append-tmp{base.suffix}")  # still opens as .mcap
     if tmp.exists():
         raise FileExistsError(
             f"{tmp} exists: an earlier append to {base} was interrupted and that file holds "
@@ -190,7 +190,9 @@ def _copy_can_log(base: Path, mf: McapFile) -> None:
             mf.write_encoded(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
     damage = log.report
     if damage is not None and (damage.chunks_bad or damage.bad_records):
-        raise ValueError(f"append=True: {base} is damaged: {damage.summary()}")
+        raise ValueError(
+            f"append=True: the file is damaged (`hil log recover` it first):\n{damage.summary()}"
+        )
 
 
 def _refuse_non_can_records(base: Path, records: list[object], mf: McapFile) -> None:
@@ -215,7 +217,7 @@ class MCAPReader(BinaryIOMessageReader):
 
     ``file``: a path or a binary file object open for reading (from its start), closed by
     ``stop()``. A file object that is not a plain file on disk (gzip, a pipe, BytesIO) is
-    first copied to an anonymous temporary file, since MCAP is read through its index.
+    first copied to a temporary file (removed by ``stop()``): MCAP is read through its index.
     """
 
     def __init__(
