@@ -329,3 +329,18 @@ def test_ctrl_c_during_the_append_copy_leaves_the_file_as_it_was(
 
     monkeypatch.setattr(can_plugin, "_copy_can_log", interrupted)
     _unchanged_after(path, KeyboardInterrupt, None)
+
+
+def test_append_refuses_a_file_with_attachments(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    path = tmp_path / "x.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("hil.CanFrame", "jsonschema", b"{}")
+        cid = w.register_channel("/can/tx", "json", sid)
+        w.add_message(cid, 1, schemas.encode(frame_record(frames()[0])), 1)
+        w.add_attachment(1, 1, "notes.txt", "text/plain", b"bench B2")
+        w.finish()
+    _unchanged_after(path, ValueError, "attachments")
