@@ -23,7 +23,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 
 test-host: $(STAMP)
-	bash scripts/install_host_packages.sh && HIL_REQUIRE_SYSTEMD=1 $(VENV)/bin/pytest tests --ignore=tests/vcan -q
+	bash scripts/install_host_packages.sh && HIL_REQUIRE_SYSTEMD=1 HIL_REQUIRE_PYPI=1 $(VENV)/bin/pytest tests --ignore=tests/vcan -q
 
 test-vcan: $(STAMP)
 	bash scripts/vcan_suite.sh

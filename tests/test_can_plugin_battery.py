@@ -10,7 +10,8 @@ and cached in ``~/.cache/hil-fo/python-can-battery`` (``$XDG_CACHE_HOME`` honour
 battery's code is extracted from the verified archive on every run, into a temporary folder.
 
 Without PyPI the module skips, saying why; with ``HIL_REQUIRE_PYPI=1`` (the full suite) that
-is a failure. A checksum mismatch or an unpinned python-can version always fails.
+is a failure. A checksum mismatch always fails; a python-can release newer than the pins skips, saying
+how to pin it (no unverified code runs, and a new release does not break CI).
 """
 
 from __future__ import annotations
@@ -100,12 +101,12 @@ def verified_sdist() -> Path:
     version = can.__version__
     name = f"python_can-{version}.tar.gz"
     pins = pinned_sha256()
-    if name not in pins:
-        pytest.fail(
-            f"python-can {version} is installed but {PIN_FILE} pins only {sorted(pins)}: "
-            f"pin the new battery: `pip download --no-deps --no-binary python-can "
-            f"python-can=={version}` and add `sha256sum {name}` to that file",
-            pytrace=False,
+    if name not in pins:  # a python-can release newer than the pins: no unverified code runs
+        pytest.skip(
+            f"SKIPPED: python-can {version} is installed but {PIN_FILE} pins only "
+            f"{sorted(pins)}: pin the new battery: `pip download --no-deps --no-binary "
+            f"python-can python-can=={version}` and add `sha256sum {name}` to that file",
+            allow_module_level=True,
         )
     path = cache_dir() / name
     if not (path.exists() and sha256_of(path) == pins[name]):
