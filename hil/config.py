@@ -503,6 +503,50 @@ class SetpointConfig:
 
 
 @dataclass(frozen=True)
+class LiveConfig:
+    """The live view (`--live`): the log's records over the Foxglove WebSocket protocol."""
+
+    host: str = field(
+        default="127.0.0.1",
+        metadata={
+            "doc": "address the live view listens on (an IP address or localhost); anything but loopback serves the run, unauthenticated, to whoever can reach this host, so it is only ever set here, never by a flag",
+            "max_length": 64,
+        },
+    )
+    port: int = field(
+        default=8765,
+        metadata={
+            "doc": "TCP port of the live view (`--live-port` overrides it)",
+            "ge": 1,
+            "le": 65535,
+        },
+    )
+    rate_hz: float = field(
+        default=50.0,
+        metadata={
+            "doc": "/hil/cycle and /plant/state are served at about this rate (every round(1 / (rate_hz * period_s))-th cycle, the same cycles on both); every /hil/events, /hil/config and /hil/stats record is served",
+            "unit": "Hz",
+            "gt": 0,
+            "le": 100_000,
+        },
+    )
+
+    def __post_init__(self) -> None:
+        import ipaddress
+
+        if self.host == "localhost":
+            return
+        try:
+            ipaddress.ip_address(self.host)
+        except ValueError:
+            raise ConfigError(
+                "host",
+                self.host,
+                "must be an IP address (e.g. 127.0.0.1, ::1, 0.0.0.0) or localhost",
+            ) from None
+
+
+@dataclass(frozen=True)
 class LoggingConfig:
     """MCAP logging: one file per run under `dir`."""
 
@@ -551,6 +595,7 @@ class LoggingConfig:
             "le": 1e7,
         },
     )
+    live: LiveConfig = field(default_factory=LiveConfig)
 
 
 @dataclass(frozen=True)

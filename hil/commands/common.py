@@ -226,8 +226,9 @@ def emit_summary(s: dict, command: str, *, as_json: bool) -> None:
         print_summary(s, command)
 
 
-def open_log(args, cfg, duration: float, role: str):
-    """The run's sink (ConfigError for a full disk or a bad path) before any bus is opened."""
+def open_log(args, cfg, duration: float, role: str, live: dict | None = None):
+    """The run's sink (ConfigError for a full disk or a bad path) before any bus is opened;
+    ``live``: its writer also serves the live view (hil.mcapio.live.live_options)."""
     from hil.mcapio import NullSink, open_sink
 
     if args.no_log or not cfg.logging.enabled:
@@ -239,6 +240,7 @@ def open_log(args, cfg, duration: float, role: str):
         duration_s=duration,
         period_s=cfg.timing.period_s,
         metadata={"role": role, "config": str(args.config), "argv": " ".join(sys.argv)},
+        live=live,
     )
 
 

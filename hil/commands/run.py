@@ -23,6 +23,7 @@ from hil.commands.common import (
 from hil.config import load_config
 from hil.daemon.bootcount import check_instance
 from hil.daemon.rig_lock import RigLock
+from hil.mcapio.live import add_live_arguments, announcement, live_options
 from hil.schema import ConfigError
 
 HELP = "run the control daemon against a rig on a CAN bus (rig PC / vcan)"
@@ -61,6 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="simulated clock: next cycle as soon as the last is done (rig: hil emulate --lockstep)",
     )
+    add_live_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     checked_bus_load(cfg, proto, requested.bitrate)  # the plan at the bitrate asked for
     instance = check_instance(args.instance or "hil")
+    live = live_options(args, cfg)  # before the bus: a busy port or no foxglove-sdk is status 2
     try:  # the bus first: a bus that cannot be opened leaves no log behind
         raw_bus = open_bus_from(cfg.bus, args)
     except BusOpenError as exc:
@@ -92,10 +95,12 @@ def run(args: argparse.Namespace) -> int:
     try:  # the plan at the bitrate in effect, one daemon per rig (bus and node), then the log
         checked_bus_load(cfg, proto, bitrate)
         lock = RigLock(_lock_key(raw_bus, cfg)).acquire()
-        sink = open_log(args, cfg, min(duration, 3600.0), "hil run")
+        sink = open_log(args, cfg, min(duration, 3600.0), "hil run", live)
     except BaseException:
         raw_bus.shutdown()
         raise
+    if live and not (args.quiet or args.json):
+        print(f"hil run: {announcement(live)}", file=sys.stderr)
     progress = Progress(f"hil run {Path(args.config).name}", args.quiet or args.json)
     try:
         result = _run_loop(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from hil.commands.common import (
     summary,
 )
 from hil.config import DEFAULT_CONFIG, load_config
+from hil.mcapio.live import add_live_arguments, announcement, live_options
 from hil.schema import ConfigError
 
 HELP = "daemon loop and emulator in one process, lockstep, on an in-process CAN channel"
@@ -52,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "`hil ctl arm`",
     )
     add_operation_arguments(parser)
+    add_live_arguments(parser, sim=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,7 +73,17 @@ def run(args: argparse.Namespace) -> int:
     duration = daemon_duration(args, cfg, sock)
     check_sim_config(cfg)
     checked_bus_load(cfg, Protocol(cfg.bus.node_id, cfg.bus.id_base))
-    sink = open_log(args, cfg, min(duration, 3600.0), "hil sim")
+    if args.live and not args.wall_clock:
+        raise ConfigError(
+            "--live",
+            True,
+            "needs --wall-clock: a lockstep sim runs as fast as the code does, faster than any "
+            "viewer could follow",
+        )
+    live = live_options(args, cfg)
+    sink = open_log(args, cfg, min(duration, 3600.0), "hil sim", live)
+    if live and not (args.quiet or args.json):
+        print(f"hil sim: {announcement(live)}", file=sys.stderr)
     progress = Progress(f"hil sim {Path(args.config).name}", args.quiet or args.json)
     log = None
     try:

@@ -190,6 +190,7 @@ class ProcessSink(Sink):
         metadata: dict[str, Any] | None,
         *,
         term_grace_s: float = 3.0,
+        live: dict | None = None,
     ) -> None:
         self.path = path
         self._closed = False
@@ -213,6 +214,7 @@ class ProcessSink(Sink):
             "path": str(path),
             "rotate_bytes": getattr(cfg, "rotate_bytes", None),
             "rotate_s": getattr(cfg, "rotate_s", None),
+            "live": live,  # the live view's server (hil.mcapio.live.writer_args), or None
         }
         self._rotating = args["rotate_bytes"] is not None or args["rotate_s"] is not None
         env = dict(os.environ)
@@ -240,6 +242,10 @@ class ProcessSink(Sink):
         try:
             parent.sendall(json.dumps(args).encode() + b"\n")
             ready = self._wait_line(WRITER_START_TIMEOUT_S, "start")
+            if "key" in ready:  # the live view cannot listen: the operator's to change
+                from hil.schema import ConfigError
+
+                raise ConfigError(ready["key"], ready["value"], ready["allowed"])
             if "error" in ready:
                 raise RuntimeError(f"MCAP writer process failed at start: {ready['error']}")
         except BaseException:
@@ -790,11 +796,13 @@ def open_sink(
     duration_s: float | None = None,
     period_s: float = 0.001,
     writer: str | None = None,
+    live: dict | None = None,
 ) -> Sink:
     """Open the run's log. ``path_or_dir`` None means ``logging_cfg.dir``.
 
     With ``duration_s``, free disk space is checked first (ConfigError when it cannot fit).
     ``writer`` overrides ``logging_cfg.writer`` ('process', 'thread' or 'inline').
+    ``live``: the writer process also serves the live view (:mod:`hil.mcapio.live`).
     """
     if not logging_cfg.enabled:
         return NullSink()
@@ -808,9 +816,15 @@ def open_sink(
         from hil.schema import ConfigError
 
         raise ConfigError("logging.writer", kind, f"must be one of {sorted(SINKS)}") from None
+    if live is not None and cls is not ProcessSink:
+        from hil.schema import ConfigError
+
+        raise ConfigError(
+            "logging.writer", kind, "--live is served by the writer process: use process"
+        )
     rotated = rotation_for(Path("x-part000.mcap"), logging_cfg) is not None
     path, fd = create_log_file(target, run_name, rotated=rotated)
-    sink = cls(path, fd, logging_cfg, metadata)
+    sink = cls(path, fd, logging_cfg, metadata, **({"live": live} if live else {}))
     return sink if logging_cfg.frames else NoFramesSink(sink)
 
 

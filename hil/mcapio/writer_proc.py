@@ -27,11 +27,16 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hil.mcapio.parts import FileSpec, Rotation
 from hil.mcapio.pump import Pump
 from hil.mcapio.ring import Ring
+
+if TYPE_CHECKING:
+    from hil.mcapio.live import LiveServer
 
 IDLE_S = 0.005  # sleep between empty polls of the ring
 TERM_GRACE_S = 3.0
@@ -69,6 +74,9 @@ def main(argv: list[str]) -> int:
     grace_s = float(args.get("term_grace_s", TERM_GRACE_S))
     signal.signal(signal.SIGTERM, lambda *_: term_at.append(time.monotonic() + grace_s))
 
+    # before the file gets its header: a port that cannot be listened on leaves the file empty
+    # (the producer removes it); the server's threads start with normal scheduling
+    live = _start_live(ctl, args.get("live"))
     ring = Ring(ring_fd, args["capacity"], args["max_records"])
     os.close(ring_fd)
     stream = os.fdopen(file_fd, "wb", buffering=1 << 20)
@@ -89,14 +97,18 @@ def main(argv: list[str]) -> int:
             on_part=ring.set_parts,
         )
         mf.on_flush = lambda: ring.set_durable(pump.handled)  # the producer counts what is lost
+        handle = _frame_handler(pump, live, args.get("live"))
         cpu0 = time.process_time()  # start-up (imports, metadata) is not the writer's load
         ctl.sendall(b'{"ready": true}\n')  # header and metadata are on disk: a valid MCAP prefix
         space = _SpaceCheck(os.dup(file_fd), int(args.get("low_space_bytes", LOW_SPACE_BYTES)))
-        reason = _serve(ctl, ring, pump, term_at, space)
-        while ring.drain_frames(pump.handle_frame, limit=1 << 30):
+        reason = _serve(ctl, ring, pump, handle, term_at, space)
+        while ring.drain_frames(handle, limit=1 << 30):
             pass
         summary = pump.finish({"close_reason": reason})  # closes the last part's stream
         ring.set_durable(pump.handled)
+        if live is not None:
+            live.stop()
+            summary["live_published"], summary["live_errors"] = live.published, live.errors
     except OSError as exc:  # disk full, I/O error: the file cannot be finished
         error = f"{type(exc).__name__}: {exc}"
         print(
@@ -116,13 +128,55 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-def _serve(ctl: socket.socket, ring: Ring, pump: Pump, term_at: list, space: _SpaceCheck) -> str:
-    """Write what the ring brings until close, the producer's death or SIGTERM; the reason."""
+def _start_live(ctl: socket.socket, live: dict | None) -> LiveServer | None:
+    """The live view's server (:mod:`hil.mcapio.live`) when the producer asked for one. One
+    that cannot listen is an error at start naming the key to change (the producer exits 2):
+    sent on the control socket, then exit 1."""
+    if live is None:
+        return None
+    from hil.mcapio.live import start_from_args
+    from hil.schema import ConfigError
+
+    try:
+        return start_from_args(live)
+    except ConfigError as exc:
+        error = {"error": str(exc), "key": exc.key_path, "value": exc.value, "allowed": exc.allowed}
+        ctl.sendall(json.dumps(error).encode() + b"\n")
+        os._exit(1)
+
+
+def _frame_handler(
+    pump: Pump, live: LiveServer | None, live_args: dict | None
+) -> Callable[[list], None]:
+    """What each frame of the ring goes to: the file, then the live view (its address
+    announced in the log's events first: a warning when it is not loopback)."""
+    if live is None or live_args is None:
+        return pump.handle_frame
+    from hil.mcapio.live import announcement
+    from hil.mcapio.schemas import event
+    from hil.mcapio.topics import EVENTS
+
+    t = time.time_ns()
+    level = "info" if live_args["loopback"] else "warning"
+    pump.mf.write(EVENTS, event(level, announcement(live_args), name="hil.live", time_ns=t), t)
+    return live.tee(pump.handle_frame)
+
+
+def _serve(
+    ctl: socket.socket,
+    ring: Ring,
+    pump: Pump,
+    handle: Callable[[list], None],
+    term_at: list,
+    space: _SpaceCheck,
+) -> str:
+    """Write what the ring brings (``handle``: to the file, and the live view) until close,
+    the producer's death or SIGTERM; the reason."""
     mf = pump.mf
     while True:
         if term_at and time.monotonic() >= term_at[0]:
             return "sigterm"
-        n = ring.drain_frames(pump.handle_frame)
+        n = ring.drain_frames(handle)
         pump.idle()
         space.check(pump)
         if n:
