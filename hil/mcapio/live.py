@@ -57,8 +57,7 @@ def seq_of(data: bytes) -> int | None:
     Cycle and plant-state records are built with ``seq`` first, so the fast path reads the
     digits after ``{"seq":`` without parsing the rest; any other layout is parsed whole."""
     if data.startswith(_SEQ_PREFIX):
-        end = data.find(b",", 7)
-        digits = data[7:end] if end > 0 else data[7:-1]
+        digits = data[7 : data.find(b",", 7)]  # to the comma, or the closing brace
         if digits.isdigit():
             return int(digits)
     try:
