@@ -17,22 +17,31 @@ COMMAND) frames, one /plant/state record (23 fields), with noisy values.
 4. The hand-off of a cycle's 5 records from the loop's thread (record building excluded):
    p50/p99 of one ``put_many`` against today's five ``put`` calls (pickled dicts), on a live
    ProcessSink whose writer drains meanwhile.
+5. The live view (``--live``, hil/mcapio/live.py) against none, end to end as in 3: the
+   writer process's records per CPU second and records/s, with the server and no client, a
+   WebSocket client on loopback reading every channel, a subscribed client that never reads
+   (its backlog fills and is dropped), and every cycle served (rate_hz 1000) to a reader.
 
-``python -m bench.bench_writer`` (about 1-2 min).
+``python -m bench.bench_writer`` (about 1-2 min; ``--live`` runs section 5 alone).
 """
 
 from __future__ import annotations
 
+import asyncio
+import json
 import os
 import pickle
+import socket
+import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from bench.harness import Comparison, Stats, compare, report
-from hil.config import LoggingConfig
+from hil.config import LiveConfig, LoggingConfig
 from hil.mcapio import schemas
 from hil.mcapio.filewriter import McapFile
 from hil.mcapio.mcapwriter import LeanWriter
@@ -431,15 +440,141 @@ def bench_handoff(tmp: Path, batch: list) -> list[Comparison]:
     return [a, b]
 
 
+# --- 5. the live view ---------------------------------------------------------------------------
+
+LIVE_CASES = {
+    # name: (serve, rate_hz, client: None / "read" / "stall")
+    "no --live": (False, 50.0, None),
+    "--live, no client": (True, 50.0, None),
+    "--live, a client reading every channel": (True, 50.0, "read"),
+    "--live, a subscribed client that never reads": (True, 50.0, "stall"),
+    "--live at rate_hz 1000 (every cycle), a reading client": (True, 1000.0, "read"),
+}
+
+
+class _Client:
+    """A Foxglove WebSocket client on loopback in a thread: subscribes to every channel, then
+    reads (counting messages) or never reads, until stopped."""
+
+    def __init__(self, port: int, mode: str) -> None:
+        self.port, self.mode = port, mode
+        self.received = 0
+        self.subscribed = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
+        self._thread.start()
+        if not self.subscribed.wait(30):
+            raise RuntimeError("the live view's client could not subscribe")
+
+    async def _run(self) -> None:
+        import websockets
+
+        url = f"ws://127.0.0.1:{self.port}"
+        protocols = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+        async with websockets.connect(url, subprotocols=protocols, max_size=None) as ws:
+            channels: dict[str, int] = {}
+            while len(channels) < 5:
+                msg = json.loads(await ws.recv())
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+            subs = [{"id": i, "channelId": c} for i, c in enumerate(channels.values())]
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            await asyncio.sleep(0.2)
+            self.subscribed.set()
+            while not self._stop.is_set():
+                if self.mode == "read":
+                    try:
+                        await asyncio.wait_for(ws.recv(), 0.1)
+                        self.received += 1
+                    except TimeoutError:
+                        pass
+                    except websockets.ConnectionClosed:  # the sink closed: the server stopped
+                        return
+                else:
+                    await asyncio.sleep(0.05)
+            ws.transport.abort()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(10)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _live_round(tmp: Path, batch: list, repeat: int, case: tuple) -> tuple[float, float, int]:
+    """One end-to-end round: (wall s, writer CPU s, messages the client received)."""
+    from hil.mcapio.live import writer_args
+
+    serve, rate_hz, client_mode = case
+    live = writer_args(LiveConfig(port=_free_port(), rate_hz=rate_hz), 0.001) if serve else None
+    sink = open_sink(tmp, LoggingConfig(queue_size=1 << 16), run_name="live", live=live)
+    client = _Client(live["port"], client_mode) if live and client_mode else None
+    n_rec = sum(len(c) for c in batch) * repeat
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        for cyc in batch:
+            assert sink.put_many_wait(cyc, 5.0)
+    r = sink.close()
+    wall = time.perf_counter() - t0
+    received = 0
+    if client is not None:
+        client.stop()
+        received = client.received
+    assert r.complete and r.records_written == n_rec and r.dropped == 0, r
+    return wall, r.writer_cpu_s, received
+
+
+def bench_live(tmp: Path, batch: list, repeat: int) -> list[Comparison]:
+    n_rec = sum(len(c) for c in batch) * repeat
+    walls: dict[str, list[float]] = {k: [] for k in LIVE_CASES}
+    cpus: dict[str, list[float]] = {k: [] for k in LIVE_CASES}
+    got: dict[str, list[int]] = {k: [] for k in LIVE_CASES}
+    for _ in range(ROUNDS):
+        for name, case in LIVE_CASES.items():
+            w, c, k = _live_round(tmp, batch, repeat, case)
+            walls[name].append(w)
+            cpus[name].append(c)
+            got[name].append(k)
+    base_name = next(iter(LIVE_CASES))
+    base = Stats("writer, " + base_name, ROUNDS, *_per_record_us(cpus[base_name], n_rec))
+    out = []
+    for name in list(LIVE_CASES)[1:]:
+        c = Comparison(Stats("writer, " + name, ROUNDS, *_per_record_us(cpus[name], n_rec)), base)
+        c.extra["writer records per CPU second (median round)"] = (
+            f"{n_rec / np.median(cpus[name]):,.0f}; without --live "
+            f"{n_rec / np.median(cpus[base_name]):,.0f}"
+        )
+        c.extra["end to end records/s (median round)"] = (
+            f"{n_rec / np.median(walls[name]):,.0f}; without --live "
+            f"{n_rec / np.median(walls[base_name]):,.0f}"
+        )
+        if LIVE_CASES[name][2] == "read":
+            c.extra["messages the client received per round (median)"] = int(np.median(got[name]))
+        out.append(c)
+    out[-1].extra[f"(CPU us per record; {n_rec} records per round, 5 per cycle)"] = ""
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(12)
     batch = cycles(CYCLES, rng)
+    if "--live" in sys.argv[1:]:
+        with tempfile.TemporaryDirectory(prefix="bench_writer_") as d:
+            comps = bench_live(Path(d), batch, repeat=10)
+        print(f"load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        report("writer_live", comps)
+        return
     with tempfile.TemporaryDirectory(prefix="bench_writer_") as d:
         tmp = Path(d)
         comps = bench_capacity(tmp, batch)
         comps += bench_parts(tmp, batch)
         comps.append(bench_end_to_end(tmp, batch, repeat=10))
         comps += bench_handoff(tmp, batch)
+        comps += bench_live(tmp, batch, repeat=10)
     print(f"load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     report("writer", comps)
 
