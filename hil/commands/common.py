@@ -226,7 +226,7 @@ def emit_summary(s: dict, command: str, *, as_json: bool) -> None:
         print_summary(s, command)
 
 
-def open_log(args, cfg, duration: float, role: str, live: dict | None = None):
+def open_log(args, cfg, duration: float, role: str, *, live: dict | None = None):
     """The run's sink (ConfigError for a full disk or a bad path) before any bus is opened;
     ``live``: its writer also serves the live view (hil.mcapio.live.live_options)."""
     from hil.mcapio import NullSink, open_sink

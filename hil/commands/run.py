@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     try:  # the plan at the bitrate in effect, one daemon per rig (bus and node), then the log
         checked_bus_load(cfg, proto, bitrate)
         lock = RigLock(_lock_key(raw_bus, cfg)).acquire()
-        sink = open_log(args, cfg, min(duration, 3600.0), "hil run", live)
+        sink = open_log(args, cfg, min(duration, 3600.0), "hil run", live=live)
     except BaseException:
         raw_bus.shutdown()
         raise

@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
             "viewer could follow",
         )
     live = live_options(args, cfg)
-    sink = open_log(args, cfg, min(duration, 3600.0), "hil sim", live)
+    sink = open_log(args, cfg, min(duration, 3600.0), "hil sim", live=live)
     if live and not (args.quiet or args.json):
         print(f"hil sim: {announcement(live)}", file=sys.stderr)
     progress = Progress(f"hil sim {Path(args.config).name}", args.quiet or args.json)
