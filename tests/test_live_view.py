@@ -177,14 +177,17 @@ def test_a_wall_clock_sim_serves_the_files_records_decimated(tmp_path):
         assert channels[topic]["schema"].encode() == data
         assert channels[topic]["encoding"] == "json"
         assert channels[topic]["schemaEncoding"] == "jsonschema"
+        seqs = []
         for t, payload in got[topic]:  # the same bytes and log time as the file, by seq
-            seq = json.loads(payload)["seq"]
-            assert seq % step == 0, (topic, seq, step)
-            assert by[topic][seq] == (t, payload), (topic, seq)
-    # decimated to the rate: seqs about 1000/rate apart (a skipped deadline makes a gap 2x)
-    gaps = sorted(b - a for a, b in zip(served, served[1:], strict=False))
-    assert gaps[len(gaps) // 2] == step, gaps
-    assert all(g > 0 and g % step == 0 for g in gaps), gaps
+            seqs.append(json.loads(payload)["seq"])
+            assert by[topic][seqs[-1]] == (t, payload), (topic, seqs[-1])
+        # decimated: from the first served to the last, exactly the file's records whose seq
+        # is a multiple of the step (about 1000/rate apart: a deadline an overrun skipped
+        # has no record, so the next one is two steps on), each once, in order
+        window = range(seqs[0], seqs[-1] + 1)
+        assert seqs == [q for q in sorted(by[topic]) if q in window and q % step == 0], topic
+    gaps = [b - a for a, b in zip(served, served[1:], strict=False)]
+    assert min(gaps) == step and all(g % step == 0 for g in gaps), gaps
     # it moved: armed, the speed follows its setpoint
     speeds = [json.loads(p).get("speed_rad_s") for _, p in got[CYCLE]]
     assert max(s for s in speeds if s is not None) > 1.0, speeds
