@@ -134,25 +134,29 @@ def _progress(args, label: str) -> Progress:
 
 def _check(args, reader, window) -> int:
     from hil.config import parse_config
+    from hil.mcapio import schemas
     from hil.mcapio.meta import run_metadata
     from hil.mcapio.topics import CONFIG, CYCLE, EVENTS
-    from hil.replay import check
+    from hil.replay import check, fastread
 
     t0 = time.perf_counter()
-    side = list(reader.messages([CONFIG, EVENTS]))
+    notes: list[str] = []  # chunks the reader skipped
+    side = [
+        (t, schemas.decode(data))
+        for t, _, data in fastread.messages(reader, [CONFIG, EVENTS], notes)
+    ]
     try:
         revisions, missing = check.revisions_from_records(
-            (m.record() for m in side if m.topic == CONFIG),
-            lambda d: parse_config(d, "/hil/config"),
+            (r for t, r in side if t == CONFIG), lambda d: parse_config(d, "/hil/config")
         )
     except check.CheckError as exc:
         raise ConfigError("FILE", args.file, str(exc)) from None
     events = check.revisions_named_in_events(
-        str(m.record().get("message", "")) for m in side if m.topic == EVENTS
+        str(r.get("message", "")) for t, r in side if t == EVENTS
     )
     lo, hi = (None, None) if window.is_all else window.resolve(reader)
     progress = _progress(args, f"hil replay --check {Path(args.file).name}")
-    cycles = _cycles_with_progress(reader.messages([CYCLE]), progress)
+    cycles = _cycles_with_progress(fastread.messages(reader, [CYCLE], notes), progress)
     try:
         res = check.check_cycles(check.with_window(cycles, lo, hi), revisions)
     finally:
@@ -163,6 +167,7 @@ def _check(args, reader, window) -> int:
         if res.ok
         else check.hints(res, missing, events, [r.revision for r in revisions], machine)
     )
+    hints += notes
     if res.compared == 0 and not res.problems:
         hints.append("no cycle records in the window: nothing compared")
     out = _check_report(args.file, res, hints, machine, time.perf_counter() - t0, revisions)
@@ -171,11 +176,13 @@ def _check(args, reader, window) -> int:
 
 
 def _cycles_with_progress(messages, progress):
-    """(record, log_time_ns) of each cycle message, telling ``progress`` every 1000."""
-    for i, m in enumerate(messages):
+    """(the check's fields, log_time_ns) of each cycle message; ``progress`` every 1000."""
+    from hil.replay.fastread import decode
+
+    for i, (_, t, data) in enumerate(messages):
         if i % 1000 == 0:
             progress(i, None, "checking")
-        yield m.record(), m.log_time_ns
+        yield decode(data), t
 
 
 def _mismatch(m) -> dict | None:
