@@ -11,6 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import platform
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -422,3 +426,31 @@ def test_check_cycles_against_the_supervisor_itself_with_flipping_saturation():
     assert flips and {r["state"] for r in recs} == {"running"}
     res = check_cycles(((r, True) for r in recs), [Revision(0, 0, cfg)])
     assert res.ok and res.compared == 400, (res.first, res.problems)
+
+
+@pytest.mark.skipif(
+    platform.machine() != "x86_64" or "OPENBLAS_CORETYPE" in os.environ,
+    reason="needs x86-64 (OpenBLAS's Prescott kernel) and no kernel pinned here",
+)
+def test_a_log_from_another_blas_kernel_fails_with_the_last_bits_hint(capsys, tmp_path):
+    """The GL sums are np.dot: another OpenBLAS kernel rounds them in another order. A log
+    made under Prescott's kernel passes under it and fails here (if this machine's default
+    kernel is another one) with the hint that says so: no exactness across CPUs today."""
+    env = {**os.environ, "OPENBLAS_CORETYPE": "Prescott"}
+    cmd = [sys.executable, "-m", "hil", "sim", str(CONFIGS / "ma_hori_stable.yaml")]
+    cmd += ["--json", "-q", "--duration", "1.5", "--log-dir", str(tmp_path)]
+    made = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT, check=True)
+    log = json.loads(made.stdout)["log"]
+    again = subprocess.run(
+        [sys.executable, "-m", "hil", "replay", log, "--check", "--json"],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert again.returncode == 0, again.stdout
+    rc, out = check(capsys, Path(log))
+    if rc == 0:
+        pytest.skip("this machine's default OpenBLAS kernel rounds as Prescott's does")
+    assert out["largest_difference"]["difference"] < 1e-12
+    assert any("last bits" in h and "BLAS kernel" in h for h in out["hints"]), out["hints"]

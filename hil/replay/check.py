@@ -45,6 +45,8 @@ _RUNNING, _FAULT = str(State.RUNNING), str(State.FAULT)
 _F64 = struct.Struct("<d")
 #: the loop's event for a run-time change (``ControlLoop.apply_config``)
 _REVISION_EVENT = re.compile(r"config revision (\d+) at seq (\d+)")
+#: a largest difference this small (relative, at least 1) is rounding, not a lost input
+LAST_BITS = 1e-12
 #: metadata keys (hil.mcapio.meta.run_metadata) whose difference can change the bits
 MACHINE_KEYS = ("cpu", "blas", "numpy", "python", "python_implementation", "platform")
 
@@ -293,6 +295,18 @@ def hints(
                 f"config revision {k} (seq {seq}) is named in /hil/events but missing "
                 "from /hil/config"
             )
+    last = res.largest
+    if (
+        last is not None
+        and last.logged is not None
+        and last.difference <= LAST_BITS * max(1.0, abs(last.logged))
+    ):
+        out.append(
+            f"every difference is in the last bits (largest {last.difference:.2g}): a sum "
+            "rounded in another order, not a lost input; the fractional operators' sums use "
+            "np.dot, whose order depends on the BLAS kernel (the CPU, OPENBLAS_CORETYPE): "
+            "the log was made with another kernel than this process uses"
+        )
     if machine:
         out.append(
             "the log was written on another machine or software stack (sums over long "
