@@ -157,6 +157,7 @@ def daemon_log(
     skips: dict[int, int] | None = None,
     script: dict | None = None,
     tamper=None,
+    state: str = "finished",
 ) -> Path:
     """A lockstep run of ``cfg`` logged as ``hil sim`` logs it, with overruns (``skips``),
     an operator (``script``) and a tampered rig (``tamper``)."""
@@ -178,7 +179,7 @@ def daemon_log(
     finally:
         inprocess_rig.ControlLoop = saved
         res = sink.close()
-    assert sim.result.state == "finished", sim.result.reason
+    assert sim.result.state == state, sim.result.reason
     return Path(res.path)
 
 
@@ -278,6 +279,40 @@ def test_the_window_limits_what_is_compared_not_what_is_re_run(capsys, tmp_path,
     assert out["replayed"] == n and out["compared"] == n - 500  # seq 0..499 are the first 500
     rc, out = check(capsys, bad, "--end", "seq:250")
     assert rc == 1 and out["first_mismatch"]["seq"] == 200
+
+
+def _rig_fault_at(seq: int):
+    """ENCODER(seq) says the rig's watchdog tripped and its fault latched."""
+    import can
+
+    def tamper(msg):
+        if msg.arbitration_id == 0x121 and msg.data[6] == seq:
+            data = bytearray(msg.data)
+            data[7] |= 0b110
+            return can.Message(arbitration_id=0x121, is_extended_id=False, data=bytes(data))
+        return msg
+
+    return tamper
+
+
+@pytest.mark.parametrize("why", ["stall", "rig fault"])
+def test_check_passes_on_a_run_that_faults_after_or_before_the_step(capsys, tmp_path, why):
+    """A stall trips after the controller's step (the record keeps its raw output and
+    integral, command 0); a rig fault before it (both 0)."""
+
+    def edit(d: dict) -> None:
+        d["duration_s"] = 0.3
+        if why == "stall":
+            d["limits"]["stall_s"] = 0.05
+
+    cfg = load_config(write_config(tmp_path, "ma_hori_paper", "faulted", edit))
+    tamper = _rig_fault_at(150) if why == "rig fault" else None
+    log = daemon_log(tmp_path, cfg, tamper=tamper, state="fault")
+    last = list(LogReader(log).records(CYCLE))[-1]
+    assert last["state"] == "fault" and last["command_applied"] == 0.0
+    assert (last["command_raw"] != 0.0) == (why == "stall")
+    rc, out = check(capsys, log)
+    assert rc == 0 and out["ok"], out
 
 
 # ---- fails ------------------------------------------------------------------------------
