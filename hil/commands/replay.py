@@ -114,8 +114,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("FILE", args.file, "no such log") from None
     if mode == "--bus":
         return play.play_main(args, reader, window)
-    if window.topics is not None and "/hil/cycle" not in window.topics:
-        raise ConfigError("--topics", args.topics, f"{mode} reads /hil/cycle; keep it in the list")
+    from hil.mcapio.topics import CYCLE
+
+    if window.topics is not None and CYCLE not in window.topics:
+        raise ConfigError("--topics", args.topics, f"{mode} reads {CYCLE}; keep it in the list")
     try:
         return _check(args, reader, window) if mode == "--check" else _whatif(args, reader, window)
     except ValueError as exc:  # not an MCAP file, a damaged one the reader gives up on
