@@ -1,9 +1,12 @@
 """`hil replay` on a `hil run` log made on vcan0: --check passes bit for bit, and the
 what-if runs the same setpoints against another controller.
 
-The run is realtime at a 10 ms period against `hil emulate` (fixtures of
-tests/vcan/test_daemon_vcan.py): in the VM it overruns and loses ENCODERs, so the log holds
-skipped deadlines and held samples, and it ends through the stop ramp. Behaviour only.
+The run is `hil run --lockstep` against `hil emulate --lockstep` (fixtures of
+tests/vcan/test_daemon_vcan.py): 300 cycles running, then the stop ramp and mode 0, all
+through SocketCAN. Lockstep, because a realtime run in the emulated VM may never see an
+ENCODER within its timeout and so never leave init (a first run of this test at a 10 ms
+period did not reach running in 1.5 s); skipped deadlines, held samples and saturation are
+checked on the host (tests/test_replay_check.py). Behaviour only.
 """
 
 from __future__ import annotations
@@ -38,21 +41,13 @@ def _hil(*args: str) -> tuple[int, str, str]:
 
 
 def test_replay_check_and_whatif_on_a_hil_run_log(vcan_channel, tmp_path) -> None:
-    cfg = write_config(
-        tmp_path,
-        vcan_channel,
-        "replayed",
-        5.0,
-        period_s=0.01,
-        encoder_timeout_s=0.008,
-        max_missed_cycles=1000,
-    )
+    cfg = write_config(tmp_path, vcan_channel, "replayed", 3.0)
     watcher = Watcher(vcan_channel, HEARTBEAT)
     emu = start_emulator(cfg, tmp_path, "--lockstep")
     try:
         watcher.wait(HEARTBEAT)
         watcher.close()
-        rc, out, err = finish(hil_run(cfg, "--duration", "1.5"))
+        rc, out, err = finish(hil_run(cfg, "--lockstep", "--duration", "0.3"))
         assert rc == 0, err
     finally:
         stop(emu)
@@ -60,11 +55,9 @@ def test_replay_check_and_whatif_on_a_hil_run_log(vcan_channel, tmp_path) -> Non
     s = json.loads(out)
     log = Path(s["log"])
     cycles = list(LogReader(log).records("/hil/cycle"))
-    assert any(c["state"] == "running" for c in cycles)
-    print(
-        f"hil run log: {len(cycles)} cycles, {s['skipped_cycles']} skipped deadlines, "
-        f"{s['encoder_missing']} missing ENCODERs"
-    )
+    states = [c["state"] for c in cycles]
+    assert states.count("running") == 300 and "stopping" in states, s
+    print(f"hil run log: {len(cycles)} cycles, {s['encoder_missing']} missing ENCODERs")
     rc, out, err = _hil("replay", str(log), "--check", "--json")
     assert rc == 0, (out, err)
     d = json.loads(out)
