@@ -108,9 +108,9 @@ def same_bits(a: float | None, b: float) -> bool:
     """Equal as IEEE doubles (``-0.0`` is not ``0.0``); two NaNs match (JSON keeps no payload)."""
     if a is None:
         return False
-    if a != a and b != b:
-        return True
-    return _F64.pack(a) == _F64.pack(b)
+    if a == b:  # equal values are equal bits, but for the zeros' signs
+        return a != 0.0 or _F64.pack(a) == _F64.pack(b)
+    return a != a and b != b
 
 
 def revisions_from_records(
@@ -260,6 +260,8 @@ def _compare(rec: Mapping, want: tuple[float, float, float], res: CheckResult) -
     bad = False
     for key, value in zip(COMPARED, want, strict=True):
         logged = rec.get(key)
+        if logged is not None and logged == value and value != 0.0:
+            continue  # the common case, decided without packing
         logged = None if logged is None else float(logged)
         if not same_bits(logged, value):
             res.note(Mismatch(rec["seq"], key, logged, value))
