@@ -31,6 +31,8 @@ SUBCOMMANDS: dict[str, str] = {
     "ctl": "talk to a running daemon over its control socket",
     "dbc": "write the rig DBC for another node id or id base",
     "log": "MCAP log tools: info, recover",
+    "identify": "identify the plant: step/chirp/PRBS excitation, first-order and resonance fits",
+    "commission": "commissioning checks: sign, counts/rev, encoder noise, the rig's watchdog",
 }
 
 
