@@ -21,7 +21,8 @@ the last two factors being the zero-order hold of the command and the one-period
 the count-difference speed, with d the loop's delay (aliasing neglected). Starting values
 come from the peaks (resonances) and the deepest dips below them (anti-resonances) of
 |H1| where the coherence is high (a few choices of peaks, the best fit kept); then scipy.optimize.least_squares fits every parameter
-on the complex log error log G - log H1 (log-magnitude and phase), weighted by the coherence.
+on the complex log error log G - log H1 (log-magnitude and phase), weighted by the coherence,
+with every frequency kept inside the band fitted.
 """
 
 from __future__ import annotations
@@ -174,10 +175,12 @@ def fit_resonances(
         e = e.real + 1j * np.angle(np.exp(1j * e.imag))  # phase error wrapped to +-pi
         return np.concatenate([weight * e.real, weight * e.imag])
 
+    bounds = _bounds(modes, w)
     best = None
     for pairs in _start_modes(frf, modes, usable, period_s):
         x0 = _start_vector(pairs, w, log_h, modes, integrator, period_s, delay_s)
-        r = scipy.optimize.least_squares(residual, x0, method="trf")
+        x0 = np.clip(x0, bounds[0] + 1e-9, bounds[1] - 1e-9)
+        r = scipy.optimize.least_squares(residual, x0, bounds=bounds, method="trf")
         if best is None or r.cost < best.cost:
             best = r
     return _resonance_result(best, modes, integrator, log_h, weight)
@@ -196,6 +199,17 @@ def _thinned(mask: np.ndarray, most: int) -> np.ndarray:
     return out
 
 
+def _bounds(modes: int, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies inside the fitted band (half its low edge to 1.5 x its top), damping
+    1e-4..2, delay 0..0.1 s: a fit cannot wander to a mode nothing measured."""
+    lo = [-np.inf, -np.inf, 0.0]
+    hi = [np.inf, np.inf, 0.1]
+    for _ in range(modes):
+        lo += [math.log(w[0] / 2), math.log(1e-4)] * 2
+        hi += [math.log(w[-1] * 1.5), math.log(2.0)] * 2
+    return np.array(lo), np.array(hi)
+
+
 def _start_vector(pairs, w, log_h, modes, integrator, period_s, delay_s) -> np.ndarray:
     x = np.zeros(3 + 4 * modes)
     x[1] = math.log(1.0 / max(w[0], 1e-3))  # first-order corner below the band
@@ -209,9 +223,12 @@ def _start_vector(pairs, w, log_h, modes, integrator, period_s, delay_s) -> np.n
 
 def _resonance_result(r, modes: int, integrator: bool, log_h, weight) -> ResonanceFit:
     x = r.x
-    found = sorted(tuple(map(float, np.exp(x[3 + 4 * i : 7 + 4 * i]))) for i in range(modes))
-    found.sort(key=lambda m: m[2])  # by resonance
-    zs, dz, ps, dp = (tuple(m[j] for m in found) for j in range(4))
+    found = [tuple(map(float, np.exp(x[3 + 4 * i : 7 + 4 * i]))) for i in range(modes)]
+    # the product does not pair zeros with poles: each set ascending (they interlace)
+    zeros = sorted((m[0], m[1]) for m in found)
+    poles = sorted((m[2], m[3]) for m in found)
+    zs, dz = (tuple(z[j] for z in zeros) for j in range(2))
+    ps, dp = (tuple(p[j] for p in poles) for j in range(2))
     spread = np.sqrt(np.sum(weight**2 * np.abs(log_h - np.mean(log_h)) ** 2))
     err = np.sqrt(2 * r.cost)
     return ResonanceFit(
