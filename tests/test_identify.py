@@ -18,6 +18,7 @@ from hil.cli import main
 from hil.commands.model import model_info
 from hil.config import config_to_dict, load_config, parse_config
 from hil.ident import estimate_frf, nrmse_fit_pct, prbs_signal, simulate_first_order
+from hil.ident.chain import three_inertia, two_inertia
 from plant_emulator.models import chain_from_params
 
 T = 0.001
@@ -96,11 +97,40 @@ def test_three_inertia_resonances_within_3_percent_of_model_info(capsys, tmp_pat
     )
     cfg = load_config(cfg_path)
     truth = model_info(chain_from_params(cfg.rig.model, cfg.rig.drive))
-    out = _identify(capsys, cfg_path, "--excite", "prbs", "--amplitude", "3", "--duration", "20")
+    frag = tmp_path / "frag.yaml"
+    out = _identify(
+        capsys,
+        cfg_path,
+        "--excite",
+        "prbs",
+        "--amplitude",
+        "3",
+        "--duration",
+        "20",
+        "--out",
+        str(frag),
+    )
     got = out["resonance"]["resonances_rad_s"]
     assert len(got) == 2
     for g, w in zip(got, truth["resonances_rad_s"], strict=True):
         assert g == pytest.approx(w, rel=0.03)
+    # the fragment's chain is Table 1's (what `hil design cdm` takes), within 3 %
+    model = yaml.safe_load(frag.read_text())["rig"]["model"]
+    assert model["type"] == "three_inertia"
+    for key in ("jm", "jg", "jl", "kg", "ks"):
+        assert model[key] == pytest.approx(getattr(cfg.rig.model, key), rel=0.03), key
+
+
+def test_chain_from_model_info_frequencies_is_table_1():
+    """The inversion (hil/ident/chain.py) against the parameters `hil model info` started from."""
+    cfg = load_config("configs/ma_hori_stable.yaml")
+    info = model_info(chain_from_params(cfg.rig.model, cfg.rig.drive))
+    j_total = 1.0 / info["integrator_gain"]
+    chain = three_inertia(j_total, info["antiresonances_rad_s"], info["resonances_rad_s"])[0]
+    for key in ("jm", "jg", "jl", "kg", "ks"):
+        assert chain[key] == pytest.approx(getattr(cfg.rig.model, key), rel=1e-4), key
+    two = two_inertia(0.01, 100.0, 200.0)  # J_l/J_m = 3: J_m = 0.0025, K = J_l wz^2
+    assert two == pytest.approx({"jm": 0.0025, "jl": 0.0075, "ks": 75.0})
 
 
 def test_modular_servo_with_backlash_and_unknown_delay_fits_90_percent(capsys, tmp_path):

@@ -113,6 +113,25 @@ def excitation(args, cfg) -> np.ndarray:
         ) from None
 
 
+def check_options(args, cfg) -> None:
+    """Every numeric option in range before anything runs (a bad one: status 2)."""
+    import math
+
+    t = cfg.timing.period_s
+    rules = [
+        ("--holdout", args.holdout, 0.05 <= args.holdout <= 0.8, "must be 0.05..0.8"),
+        ("--max-delay", args.max_delay, 0 < args.max_delay <= 1.0, "must be > 0 and <= 1 s"),
+        ("--nperseg", args.nperseg, 64 <= args.nperseg <= 1 << 20, "must be 64..1048576"),
+        ("--settle", args.settle, 0 <= args.settle <= 60, "must be 0..60 s"),
+        ("--prbs-order", args.prbs_order, 2 <= args.prbs_order <= 24, "must be 2..24"),
+    ]
+    if args.bit_s is not None:
+        rules.append(("--bit-s", args.bit_s, t <= args.bit_s <= 60, f"must be {t:g}..60 s"))
+    for name, value, ok, allowed in rules:
+        if not (ok and math.isfinite(value)):
+            raise ConfigError(name, value, allowed)
+
+
 def _modes(args, cfg) -> int:
     if args.modes is not None:
         return args.modes
@@ -128,8 +147,6 @@ def analyse(args, cfg, cycles: dict) -> dict:
     from hil.ident import fit_first_order, nrmse_fit_pct, simulate_first_order
 
     t = cfg.timing.period_s
-    if not 0.0 < args.holdout < 0.9:
-        raise ConfigError("--holdout", args.holdout, "must be > 0 and < 0.9")
     u = np.where(cycles["command_mode"] != 0, cycles["command_applied"], 0.0).astype(float)
     y = cycles["speed_rad_s"].astype(float)
     cut = int(round((1.0 - args.holdout) * y.size))
@@ -199,7 +216,8 @@ def true_values(cfg) -> dict:
 
 
 def fragment(config_path: str, excite: str, result: dict) -> str:
-    """A config fragment (rig.model as a first order) and the `hil design` lines for it."""
+    """A config fragment (``rig.model``) and the `hil design` lines for it: the three-inertia
+    chain when two modes with a rigid-body integrator were fitted, else the first order."""
     fo = result["first_order"]
     k, tau = fo["gain"], fo["tau_s"]
     lines = [
@@ -207,15 +225,24 @@ def fragment(config_path: str, excite: str, result: dict) -> str:
         f"# first order: k = {k:.6g} +- {fo['gain_ci95']:.2g}, T = {tau:.6g} +- "
         f"{fo['tau_ci95_s']:.2g} s, delay {fo['delay_s']:.3g} s; held-out fit "
         f"{result['held_out']['fit_pct']:.1f} %",
-        f"#   hil design kessler --plant-gain {k:.6g} --plant-tau {tau:.6g}",
-        f"#   hil design fopi --plant-gain {k:.6g} --plant-tau {tau:.6g} --wgc 3 --alpha 0.95 --k 0.95",
     ]
     res = result.get("resonance") or {}
     for i, (wp, wz) in enumerate(
         zip(res.get("resonances_rad_s", []), res.get("antiresonances_rad_s", []), strict=False)
     ):
         lines.append(f"# mode {i + 1}: anti-resonance {wz:.6g} rad/s, resonance {wp:.6g} rad/s")
+    chain = _chain(res)
+    if chain is not None:
+        lines.append(
+            f"#   hil design cdm --jm {chain['jm']:.6g} --jg {chain['jg']:.6g} "
+            f"--jl {chain['jl']:.6g} --ks {chain['ks']:.6g}"
+        )
+        lines += ["rig:", "  model:", "    type: three_inertia"]
+        lines += [f"    {key}: {chain[key]:.6g}" for key in ("jm", "jg", "jl", "kg", "ks")]
+        return "\n".join(lines) + "\n"
     lines += [
+        f"#   hil design kessler --plant-gain {k:.6g} --plant-tau {tau:.6g}",
+        f"#   hil design fopi --plant-gain {k:.6g} --plant-tau {tau:.6g} --wgc 3 --alpha 0.95 --k 0.95",
         "rig:",
         "  model:",
         "    type: dc_motor",
@@ -225,6 +252,20 @@ def fragment(config_path: str, excite: str, result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _chain(res: dict) -> dict | None:
+    """The three-inertia chain of a two-mode fit with a rigid-body integrator, or None."""
+    from hil.ident.chain import three_inertia
+
+    if not res.get("integrator") or len(res.get("resonances_rad_s", [])) != 2:
+        return None
+    try:
+        return three_inertia(
+            1.0 / res["gain"], res["antiresonances_rad_s"], res["resonances_rad_s"]
+        )[0]
+    except ValueError:
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
@@ -232,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--arm", False, "identification on a real rig needs the operator's --arm (or use --sim)"
         )
+    check_options(args, cfg)
     table = excitation(args, cfg)
     sink = open_log(args, cfg, len(table) * cfg.timing.period_s + 1.0, "hil identify")
     progress = Progress(f"hil identify {Path(args.config).name}", args.quiet or args.json)

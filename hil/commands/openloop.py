@@ -13,7 +13,6 @@ from the one the daemon believes (a reversed encoder, a wrong counts/rev).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -206,8 +205,6 @@ def run_bus_table(
                 hook(loop)
             for what in apply_realtime(cfg.timing.realtime).warnings:
                 loop.event("warning", f"realtime: {what}")
-            with contextlib.suppress(Exception):
-                pass
             result = loop.run()
     finally:
         raw_bus.shutdown()
