@@ -355,8 +355,11 @@ def _emit(out: dict, as_json: bool) -> None:
             zip(res["resonances_rad_s"], res["antiresonances_rad_s"], strict=True)
         ):
             p(
-                f"  mode {i + 1}: resonance {wp:.6g} rad/s (damping {res['resonance_damping'][i]:.3g}), "
-                f"anti-resonance {wz:.6g} rad/s (damping {res['antiresonance_damping'][i]:.3g})"
+                f"  mode {i + 1}: resonance "
+                f"{_ci(wp, res['resonances_ci95_rad_s'][i], ' rad/s')}, damping "
+                f"{res['resonance_damping'][i]:.3g}; anti-resonance "
+                f"{_ci(wz, res['antiresonances_ci95_rad_s'][i], ' rad/s')}, damping "
+                f"{res['antiresonance_damping'][i]:.3g}"
             )
         p(
             f"    median coherence {res['median_coherence']:.2f}, log-FRF fit {res['log_frf_fit_pct']:.1f} %"

@@ -6,6 +6,8 @@
   with confidence intervals from the residuals' covariance;
 - :mod:`hil.ident.frf`: the H1 frequency-response estimate with its coherence, and the two-
   or three-inertia resonance fit from it;
+- :mod:`hil.ident.chain`: inertias and stiffnesses from the fitted modes;
+- :mod:`hil.ident.openloop`: the feedthrough law and the command table the runs play;
 - :mod:`hil.ident.fit_metrics`: the normalised RMS fit on held-out data.
 
 `hil identify` and `hil commission` (hil/commands/) run the experiments and call these.

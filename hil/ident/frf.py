@@ -35,6 +35,8 @@ import numpy as np
 import scipy.optimize
 import scipy.signal
 
+from hil.ident.first_order import Z95
+
 
 @dataclass(frozen=True)
 class FrfEstimate:
@@ -84,6 +86,8 @@ class ResonanceFit:
     tau_s: float | None
     delay_s: float
     fit_pct: float  #: normalised fit of log H over the band used (complex log error)
+    resonances_ci95_rad_s: tuple[float, ...] = ()  #: 95 % half-widths (indicative)
+    antiresonances_ci95_rad_s: tuple[float, ...] = ()
 
     def as_dict(self) -> dict:
         return {
@@ -96,6 +100,8 @@ class ResonanceFit:
             "tau_s": self.tau_s,
             "delay_s": self.delay_s,
             "log_frf_fit_pct": self.fit_pct,
+            "resonances_ci95_rad_s": list(self.resonances_ci95_rad_s),
+            "antiresonances_ci95_rad_s": list(self.antiresonances_ci95_rad_s),
         }
 
 
@@ -221,14 +227,32 @@ def _start_vector(pairs, w, log_h, modes, integrator, period_s, delay_s) -> np.n
     return x
 
 
+def _log_sigmas(r) -> np.ndarray:
+    """Standard deviations of the fitted (log) parameters, s^2 (J^T J)^-1 as for the first
+    order; the FRF's errors are correlated across neighbouring bins (the window), so these
+    are indicative only."""
+    n, p = r.fun.size, r.x.size
+    s2 = 2 * r.cost / max(n - p, 1)
+    try:
+        cov = s2 * np.linalg.pinv(r.jac.T @ r.jac)
+    except np.linalg.LinAlgError:
+        return np.full(p, math.inf)
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
 def _resonance_result(r, modes: int, integrator: bool, log_h, weight) -> ResonanceFit:
     x = r.x
+    sig = _log_sigmas(r)
     found = [tuple(map(float, np.exp(x[3 + 4 * i : 7 + 4 * i]))) for i in range(modes)]
+    half = [
+        (found[i][0] * Z95 * sig[3 + 4 * i], found[i][2] * Z95 * sig[5 + 4 * i])
+        for i in range(modes)
+    ]
     # the product does not pair zeros with poles: each set ascending (they interlace)
-    zeros = sorted((m[0], m[1]) for m in found)
-    poles = sorted((m[2], m[3]) for m in found)
-    zs, dz = (tuple(z[j] for z in zeros) for j in range(2))
-    ps, dp = (tuple(p[j] for p in poles) for j in range(2))
+    zeros = sorted((m[0], m[1], h[0]) for m, h in zip(found, half, strict=True))
+    poles = sorted((m[2], m[3], h[1]) for m, h in zip(found, half, strict=True))
+    zs, dz, zh = (tuple(z[j] for z in zeros) for j in range(3))
+    ps, dp, ph = (tuple(p[j] for p in poles) for j in range(3))
     spread = np.sqrt(np.sum(weight**2 * np.abs(log_h - np.mean(log_h)) ** 2))
     err = np.sqrt(2 * r.cost)
     return ResonanceFit(
@@ -241,4 +265,6 @@ def _resonance_result(r, modes: int, integrator: bool, log_h, weight) -> Resonan
         tau_s=None if integrator else float(math.exp(x[1])),
         delay_s=float(x[2]),
         fit_pct=float(100.0 * (1.0 - err / spread)) if spread > 0 else float("nan"),
+        resonances_ci95_rad_s=ph,
+        antiresonances_ci95_rad_s=zh,
     )
