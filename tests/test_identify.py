@@ -207,3 +207,61 @@ def test_fragment_is_a_config_section_hil_design_takes(capsys, tmp_path):
         )
         == 0
     )
+
+
+def test_the_bus_path_on_a_virtual_bus_against_the_emulators_serve_loop(capsys, tmp_path):
+    """Without --sim: `hil run`'s path (RigBus, the rig lock, --arm) on python-can's virtual
+    bus, lockstep, against the emulator's real serve loop in a thread (watchdogs of 30 s:
+    this test is about the path, not the wall clock)."""
+    import dataclasses
+    import threading
+    import uuid
+
+    import can
+
+    from drivers.bus import RigBus
+    from drivers.protocol import RIG_RX, Protocol
+    from plant_emulator.emulator import Emulator, EmulatorSettings, serve
+    from plant_emulator.models import make_plant
+
+    cfg = load_config("configs/dulf_dc_motor.yaml")
+    settings = dataclasses.replace(
+        EmulatorSettings.from_config(cfg, plant_clock="lockstep"),
+        watchdog_s=30.0,
+        sync_timeout_s=30.0,
+    )
+    channel = f"ident-{uuid.uuid4().hex}"
+    bus = RigBus(
+        can.Bus(interface="virtual", channel=channel), can_filters=Protocol().filters(RIG_RX)
+    )
+    stop = threading.Event()
+    emulator = Emulator(settings, make_plant(cfg.rig, cfg.encoder))
+    thread = threading.Thread(target=serve, args=(bus, emulator, stop.is_set), daemon=True)
+    thread.start()
+    try:
+        argv = [
+            "identify",
+            "configs/dulf_dc_motor.yaml",
+            "--excite",
+            "step",
+            "--arm",
+            "--lockstep",
+            "-i",
+            "virtual",
+            "-c",
+            channel,
+            "--duration",
+            "1.5",
+            "--json",
+            "--no-log",
+            "-q",
+        ]
+        assert main(argv) == 0
+    finally:
+        stop.set()
+        thread.join(5)
+        bus.shutdown()
+    out = json.loads(capsys.readouterr().out)
+    assert out["mode"] == "rig"
+    assert out["first_order"]["gain"] == pytest.approx(194.0, rel=0.02)
+    assert out["first_order"]["tau_s"] == pytest.approx(0.06025, rel=0.02)

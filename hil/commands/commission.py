@@ -45,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", help="YAML experiment config")
     parser.add_argument("--sim", action="store_true", help="against the embedded emulator")
     parser.add_argument("--arm", action="store_true", help="operator's arming (real rig)")
+    parser.add_argument(
+        "--lockstep", action="store_true", help="real bus, simulated clock (hil emulate --lockstep)"
+    )
     parser.add_argument("--pulse", type=float, metavar="U", help="default 0.2 x output_max")
     parser.add_argument("--pulse-s", type=float, default=0.2, metavar="S", help="pulse length")
     parser.add_argument("--noise-max-counts", type=float, default=1.0, help="standstill p-p")
@@ -240,7 +243,11 @@ def _play(args, cfg, table, sink, rig_cfg, hook):
     from hil.commands.openloop import run_bus_table, run_sim_table
     from hil.mcapio import CONFIG, config_record
 
-    sink.put(CONFIG, config_record(cfg, source=str(args.config)), 0 if args.sim else None)
+    sink.put(
+        CONFIG,
+        config_record(cfg, source=str(args.config)),
+        0 if args.sim or args.lockstep else None,
+    )
     if args.sim:
         return run_sim_table(cfg, table, sink, rig_cfg=rig_cfg, hook=hook)
     return run_bus_table(args, cfg, table, sink, hook=hook)

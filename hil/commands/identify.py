@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim", action="store_true", help="against the embedded emulator")
     parser.add_argument("--arm", action="store_true", help="operator's arming (real rig)")
     parser.add_argument(
+        "--lockstep", action="store_true", help="real bus, simulated clock (hil emulate --lockstep)"
+    )
+    parser.add_argument(
         "--offset",
         type=float,
         metavar="U0",
@@ -314,7 +317,11 @@ def _play(args, cfg, table, sink, progress):
     from hil.commands.openloop import run_bus_table, run_sim_table
     from hil.mcapio import CONFIG, config_record
 
-    sink.put(CONFIG, config_record(cfg, source=str(args.config)), 0 if args.sim else None)
+    sink.put(
+        CONFIG,
+        config_record(cfg, source=str(args.config)),
+        0 if args.sim or args.lockstep else None,
+    )
     if args.sim:
         from hil.commands.common import Stopper
 

@@ -159,8 +159,9 @@ def run_sim_table(
 def run_bus_table(
     args, cfg, table: np.ndarray, sink, *, on_progress=None, hook=None
 ) -> ExperimentRun:
-    """Play ``table`` open loop on the config's real bus (as `hil run`: realtime, armed
-    by the operator's --arm, one daemon per rig); the caller opened ``sink``."""
+    """Play ``table`` open loop on the config's real bus (as `hil run`: realtime, or
+    ``args.lockstep`` against `hil emulate --lockstep`; armed by the operator's --arm, one
+    daemon per rig); the caller opened ``sink``."""
     from drivers.bus import BusOpenError, RigBus, bitrate_in_effect, open_bus_from
     from drivers.protocol import DAEMON_RX, Protocol
     from hil.commands.common import Stopper
@@ -168,7 +169,7 @@ def run_bus_table(
     from hil.daemon.busload import checked_bus_load, checked_requested_bitrate
     from hil.daemon.loop import ControlLoop
     from hil.daemon.rig_lock import RigLock
-    from hil.daemon.timing import MonotonicClock, apply_realtime
+    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
 
     if not getattr(args, "arm", False):
         raise ConfigError("--arm", False, "an excitation on a real rig needs the operator's --arm")
@@ -185,7 +186,12 @@ def run_bus_table(
     tee = TeeSink(sink)
     try:
         bus = RigBus(raw_bus, can_filters=proto.filters(DAEMON_RX))
-        clock = MonotonicClock(round(cfg.timing.realtime.spin_us * 1e3))
+        lockstep = bool(getattr(args, "lockstep", False))
+        clock = (
+            SimulatedClock()
+            if lockstep
+            else MonotonicClock(round(cfg.timing.realtime.spin_us * 1e3))
+        )
         with Stopper() as stop:
             profile = None
             loop = ControlLoop(
@@ -203,7 +209,7 @@ def run_bus_table(
             profile = customise(loop, table)
             if hook is not None:
                 hook(loop)
-            for what in apply_realtime(cfg.timing.realtime).warnings:
+            for what in [] if lockstep else apply_realtime(cfg.timing.realtime).warnings:
                 loop.event("warning", f"realtime: {what}")
             result = loop.run()
     finally:
