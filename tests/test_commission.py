@@ -65,3 +65,20 @@ def test_a_real_rig_needs_arm(capsys):
 def test_a_pulse_beyond_the_limits_is_refused(capsys):
     assert main(["commission", CFG, "--sim", "--pulse", "1.5", "--no-log"]) == 2
     assert "--pulse = 1.5" in capsys.readouterr().err
+
+
+def test_the_run_is_logged_to_mcap(capsys, tmp_path):
+    """The pulses, the drill and the true plant are in the run's MCAP (the normal run log)."""
+    from hil.mcapio import CYCLE, PLANT_STATE
+    from hil.mcapio.reader import LogReader
+
+    rc = main(["commission", CFG, "--sim", "--json", "-q", "--log-dir", str(tmp_path)])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    reader = LogReader(out["log"])
+    cycles = list(reader.records(CYCLE))
+    commands = {round(r["command_applied"], 6) for r in cycles if r["state"] == "running"}
+    assert {0.2, -0.2, 0.0} <= commands  # both pulses (0.2 x output_max) and the rests
+    assert cycles[-1]["state"] == "fault"  # the drill ends in the rig's latched watchdog
+    states = list(reader.records(PLANT_STATE))
+    assert states[-1]["watchdog_tripped"] is True
