@@ -210,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
     rig_cfg = load_config(args.sim_rig) if args.sim_rig else None
     if rig_cfg is not None and not args.sim:
         raise ConfigError("--sim-rig", args.sim_rig, "needs --sim")
+    if not (math.isfinite(args.noise_max_counts) and args.noise_max_counts >= 0):
+        raise ConfigError("--noise-max-counts", args.noise_max_counts, "must be >= 0 and finite")
     pulse = args.pulse if args.pulse is not None else 0.2 * cfg.limits.output_max
     table, phases = pulse_table(cfg, pulse, args.pulse_s)
     sink = open_log(args, cfg, len(table) * cfg.timing.period_s + 1.0, "hil commission")

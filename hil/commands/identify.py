@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.commands.common import Progress, add_common_arguments, finite, open_log
+from hil.commands.common import Progress, add_common_arguments, checked_duration, finite, open_log
 from hil.config import load_config
 from hil.schema import ConfigError
 
@@ -93,7 +93,11 @@ def excitation(args, cfg) -> np.ndarray:
     voltage = lim.command_mode == "voltage"
     u0 = args.offset if args.offset is not None else (0.4 * lim.output_max if voltage else 0.0)
     amp = args.amplitude if args.amplitude is not None else 0.5 * lim.output_max
-    dur = args.duration if args.duration is not None else _default_duration(args.excite)
+    dur = (
+        _default_duration(args.excite)
+        if args.duration is None
+        else checked_duration(cfg, args.duration)
+    )
     band = {"u0": u0, "amplitude": amp, "lower": lim.lower, "upper": lim.output_max}
     try:
         if args.excite == "step":
