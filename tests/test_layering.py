@@ -92,6 +92,27 @@ CONTRACTS = (
         "hil/control is computation only: config, I/O and clocks stay in hil.daemon",
     ),
     Contract(
+        "ident-is-pure",
+        ("hil/ident/**/*.py",),
+        (
+            "drivers",
+            "hil.daemon",
+            "hil.commands",
+            "hil.cli",
+            "hil.mcapio",
+            "hil.config",
+            "plant_emulator",
+            *IO_MODULES,
+        ),
+        "hil/ident is computation only (signals and fits): runs and logs stay in hil.commands",
+    ),
+    Contract(
+        "replay-check-is-pure",
+        ("hil/replay/check.py", "hil/replay/whatif.py"),
+        ("can", "drivers.bus", "hil.daemon.loop", "hil.daemon.rig", *IO_MODULES),
+        "the replay's comparison has no bus and no I/O: the command reads the log",
+    ),
+    Contract(
         "emulator-not-on-the-daemon",
         ("plant_emulator/**/*.py",),
         ("hil.daemon", "hil.cli", "hil.commands"),
