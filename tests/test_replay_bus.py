@@ -282,8 +282,8 @@ def test_another_address_moves_the_safe_ids(tmp_path, rx, capsys) -> None:
 # ---- refused: exit 2, nothing sent -------------------------------------------------------
 
 REFUSED = [
-    (["--ids", f"{COMMAND:#x}"], "COMMAND"),
-    (["--ids", "COMMAND,SYNC"], "COMMAND"),
+    (["--ids", f"{COMMAND:#x}"], "COMMAND: it drives the rig's motor"),
+    (["--ids", "COMMAND,SYNC"], "COMMAND: it drives the rig's motor"),
     (["--ids", f"{ENCODER:#x}"], "the rig's"),
     (["--topics", "/can/rx,/can/tx"], "the rig's"),
     (["--ids", "zz"], "--ids = 'zz'"),
