@@ -6,8 +6,8 @@ send without --force are taken here from the DBC text itself (its ``BO_`` lines 
 addressing), not from drivers.protocol, and expected frames from the log's records read
 straight through LogReader.
 
-Timing on the real clock is checked loosely (the median gap error, see
-``GAP_TOLERANCE_S``); that the schedule is absolute (no drift) is checked exactly on a fake
+Timing on the real clock is checked loosely (no trend in the lateness, see
+``DRIFT_TOLERANCE_S``); that the schedule is absolute (no drift) is checked exactly on a fake
 clock whose sleeps overshoot and whose sends cost time.
 """
 
@@ -51,13 +51,13 @@ NODE_ADDRESSED = {int(i) for i in re.findall(r'^BA_ "HilNodeAddressed" BO_ (\d+)
 SYNC, COMMAND, ENCODER = DBC_IDS["SYNC"], DBC_IDS["COMMAND"], DBC_IDS["ENCODER"]
 DAEMON_HB = DBC_IDS["DAEMON_HEARTBEAT"]
 
-#: The median |received gap - logged gap / rate| allowed on the real clock. Each gap is the
-#: difference of two send times; each send starts within a few us of its time after a
-#: sleep-then-spin wait (bench: median ~5 us natively), unless the process is preempted,
-#: which on this 2-core machine shared by ~8 sessions happens to a minority of frames (tens
-#: of ms at worst). The median is robust to that minority; 1 ms is a quarter of the smallest
-#: logged gap here (4 ms), so a replay that ignored --rate 2 (gaps 2-10 ms too long) fails.
-GAP_TOLERANCE_S = 1e-3
+#: On the real clock, each frame's lateness is e_i = arrival_i - logged_offset_i / rate, up to
+#: a constant. A sleep-then-spin wait makes it a few us on an idle machine, but this machine
+#: (2 cores, ~8 sessions, load averages of 10 seen) delays wake-ups by 1-3 ms for most frames
+#: and by tens of ms for some. That noise does not trend, so the medians of e over the first
+#: and the second half of the replay agree within this; a replay that ignored --rate 2 is off
+#: by a quarter of the span between them (~150 ms here), one that ignored the gaps by the span.
+DRIFT_TOLERANCE_S = 10e-3
 
 
 def expected_id(name: str, node_id: int, id_base: int) -> int:
@@ -363,24 +363,24 @@ def test_force_sends_command(tmp_path, rx) -> None:
 # ---- timing ------------------------------------------------------------------------------
 
 
-def _gaps(got: list[can.Message]) -> np.ndarray:
-    return np.diff([m.timestamp for m in got])
-
-
 @pytest.mark.parametrize("rate", [1.0, 2.0])
 def test_gaps_are_the_logged_gaps_over_rate(tmp_path, rx, rate, capsys) -> None:
-    frames = [f for f in mixed_frames(40) if f[2] != ENCODER]
+    frames = [f for f in mixed_frames(80) if f[2] != ENCODER]
     log = write_log(tmp_path / "g.mcap", frames, config=_config())
     argv = ["--bus", f"virtual:{_chan(rx)}", "--ids", "SYNC,COMMAND,DAEMON_HEARTBEAT", "--force"]
     assert run(log, *argv, "--rate", str(rate), "--json") == 0
     got = rx.drain()
     assert frames_of(got) == [(i, d) for _, _, i, d in frames]
-    logged = np.diff([t for _, t, _, _ in frames]) / 1e9
-    error = np.abs(_gaps(got) - logged / rate)
-    assert np.median(error) < GAP_TOLERANCE_S, (np.median(error), error.max())
+    offset_s = (np.array([t for _, t, _, _ in frames]) - frames[0][1]) / 1e9 / rate
+    lateness = np.array([m.timestamp for m in got]) - got[0].timestamp - offset_s
+    half = len(lateness) // 2
+    drift = np.median(lateness[half:]) - np.median(lateness[:half])
+    assert abs(drift) < DRIFT_TOLERANCE_S, (drift, lateness)
+    assert offset_s[-1] > 20 * DRIFT_TOLERANCE_S  # a span the tolerance cannot hide
     out = _json(capsys)
     t = out["timing_error_us"]
-    print(f"rate {rate}: gap error median {np.median(error) * 1e6:.0f} us; sender's {t}")
+    gap_error = np.abs(np.diff(lateness))
+    print(f"rate {rate}: gap error median {np.median(gap_error) * 1e6:.0f} us; sender's {t}")
     assert t["median"] <= t["p99"] <= t["max"] and out["late_frames"] <= len(got)
 
 

@@ -319,6 +319,7 @@ class Plan:
     last_ns: int | None = None
     bad_records: int = 0
     error_frames: int = 0
+    held: list[tuple[int, can.Message]] | None = field(default=None, repr=False)
 
     @property
     def span_ns(self) -> int:
@@ -351,13 +352,20 @@ def selected_frames(
 
 
 def plan_of(reader: LogReader, window: Window, sel: Selection) -> Plan:
+    """The selection counted in one read; kept in ``plan.held`` up to CACHE_FRAMES frames."""
     plan = Plan()
+    held: list[tuple[int, can.Message]] | None = []
     for t, msg in selected_frames(reader, window, sel, plan):
+        if held is not None:
+            held.append((t, msg))
+            if len(held) > CACHE_FRAMES:
+                held = None
         plan.frames += 1
         plan.per_id[(msg.arbitration_id, msg.is_extended_id)] += 1
         plan.fd = plan.fd or msg.is_fd
         plan.first_ns = t if plan.first_ns is None else min(plan.first_ns, t)
         plan.last_ns = t if plan.last_ns is None else max(plan.last_ns, t)
+    plan.held = held
     return plan
 
 
@@ -596,11 +604,11 @@ def _run(args, reader, window, opts, roles, sel, plan) -> int:
 
 
 def _frame_source(reader, window, sel, plan, should_stop) -> Callable[[], Iterator]:
-    """Each pass's frames: from memory when the selection is small (read once, before the
-    start), else read ahead by a thread (a chunk of the log takes milliseconds to decode)."""
-    if plan.frames <= CACHE_FRAMES:
-        cached = list(selected_frames(reader, window, sel))
-        return lambda: iter(cached)
+    """Each pass's frames: from memory when the selection is small (held since it was
+    counted), else read ahead by a thread (a chunk of the log takes milliseconds to decode)."""
+    held = plan.held
+    if held is not None:
+        return lambda: iter(held)
     return lambda: iter(ReadAhead(selected_frames(reader, window, sel), should_stop))
 
 
