@@ -293,6 +293,8 @@ REFUSED = [
     (["--rate", "-2"], "--rate"),
     (["--rate", "2", "--ignore-timing"], "--ignore-timing"),
     (["--loop", "-1"], "--loop = -1"),
+    (["--spin-us", "-1"], "--spin-us = -1"),
+    (["--spin-us", "20000"], "--spin-us = 20000"),
     (["--topics", "/hil/cycle"], "names no frame topic"),
     (["--start", "1000"], "no frame to send"),
 ]
@@ -409,10 +411,11 @@ class FakeTime:
 
 @pytest.mark.parametrize("rate", [1.0, 2.5])
 def test_the_schedule_is_absolute_no_drift(rate) -> None:
-    """Each send is due at start + (t - t_first) / rate: sleeps that overshoot by 0.4 ms and
-    sends that cost 0.3 ms never add up. A relative schedule (sleep the gap after each
+    """Each send is due at start + (t - t_first) / rate: sleeps that overshoot by 0.09 ms
+    (within the shortest spin here, a quarter of 0.4 ms) and sends that cost 0.3 ms never add
+    up. A relative schedule (sleep the gap after each
     send) would drift by 0.3 ms a frame, 0.6 s over these 2000 frames."""
-    fake = FakeTime(overshoot_ns=400_000, send_ns=300_000)
+    fake = FakeTime(overshoot_ns=90_000, send_ns=300_000)
     rng = np.random.default_rng(7)
     times = np.cumsum(rng.integers(1, 5, 2000) * 1_000_000) + 10**9
     msgs = [(int(t), can.Message(arbitration_id=SYNC, data=b"\x00\x00")) for t in times]
@@ -430,15 +433,14 @@ def test_the_schedule_is_absolute_no_drift(rate) -> None:
     assert np.abs(np.delete(error, boundary)).max() <= 2_000  # clock reads only: 1 us each
     assert stats.sent == 2 * len(msgs) and stats.late == 0
     assert stats.timing()["max"] <= 3 + fake.send_ns / 1e3  # us
-    # every sleep ends at least the spin before the frame's time (the rest is spun)
-    for (at, s), due in zip(fake.sleeps, _due_after(fake.sleeps, sent), strict=True):
-        assert at + s * 1e9 <= due - SPIN_NS + 10
-
-
-def _due_after(sleeps, sent) -> list[int]:
-    """The send each sleep waited for: the first send after it."""
-    idx = np.searchsorted(sent, [at for at, _ in sleeps], side="right")
-    return [int(sent[i]) for i in idx]
+    # every sleep ends at least the spin before the frame's time (the rest is spun): the
+    # spin is 1 ms, or a quarter of the gap to the frame before when that is shorter
+    gaps = np.diff(np.concatenate([[offsets[0] - 10**9], offsets]))
+    index = np.searchsorted(sent, [at for at, _ in fake.sleeps], side="right")
+    for (at, s), i in zip(fake.sleeps, index, strict=True):
+        spin = min(SPIN_NS, gaps[i] / 4)
+        assert at + s * 1e9 <= sent[i] - spin + 10
+    assert len(fake.sleeps) >= len(msgs)  # it slept (a 0.4 ms gap minus a 0.3 ms send: no)
 
 
 def test_late_frames_are_counted_and_do_not_delay_the_next() -> None:
@@ -499,3 +501,11 @@ def test_frames_never_keep_their_recorded_channel(tmp_path) -> None:
     sel = play.Selection(("/can/rx", "/can/tx"), None, COMMAND)
     got = [m for _, m in play.selected_frames(open_run(log), Window(), sel)]
     assert got and all(m.channel is None for m in got)
+
+
+def test_the_spin_is_a_quarter_of_the_gap_at_most() -> None:
+    assert play.spin_for(None, SPIN_NS) == SPIN_NS  # the first frame
+    assert play.spin_for(10_000_000, SPIN_NS) == SPIN_NS
+    assert play.spin_for(1_000_000, SPIN_NS) == 250_000  # 1 kHz: a quarter of a core at most
+    assert play.spin_for(0, SPIN_NS) == 0  # frames of one cycle: back to back
+    assert play.spin_for(1_000_000, 0) == 0  # --spin-us 0: sleep only

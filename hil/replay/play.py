@@ -48,9 +48,15 @@ EXIT_BUS_LOST = 1
 
 #: python-can interfaces refused even with --force: udp_multicast sends to the network
 NEVER_INTERFACES = frozenset({"udp_multicast"})
-#: the last part of each wait is a busy spin: time.sleep wakes up to ~0.1 ms late (more on a
-#: loaded machine); a spin of 1 ms absorbs that and costs at most 1 ms of CPU per frame
+#: the last part of each wait is a busy spin: time.sleep wakes up ~0.06 ms late on an idle
+#: machine (the kernel's 50 us timer slack), more on a loaded one; a spin of up to 1 ms
+#: absorbs that (``--spin-us``)
 SPIN_NS = 1_000_000
+#: ... but never longer than this share of the time since the previous frame was due, so the
+#: player uses at most a quarter of a core (a 1 kHz replay spinning 1 ms per frame would use
+#: all of one, starve a daemon under test beside it and be preempted by the scheduler)
+SPIN_SHARE = 0.25
+MAX_SPIN_US = 10_000
 #: a sleep never lasts longer than this, so Ctrl-C stops a replay within it
 MAX_SLEEP_S = 0.05
 #: a frame whose send starts later than this after its time is counted as late (the issue's
@@ -98,6 +104,14 @@ def add_play_arguments(p: argparse.ArgumentParser) -> None:
         "--ignore-timing", action="store_true", help="send as fast as possible, ignoring the gaps"
     )
     g.add_argument(
+        "--spin-us",
+        type=int,
+        default=SPIN_NS // 1000,
+        metavar="US",
+        help=f"busy-wait the last US before each frame (at most {SPIN_SHARE * 100:.0f} %% of "
+        "its gap); 0: sleep only, kinder to a loaded machine; default %(default)s",
+    )
+    g.add_argument(
         "--ids",
         metavar="LIST",
         help="comma-separated ids to send, hex (0x110,131) or DBC names (SYNC); default: "
@@ -131,6 +145,7 @@ class PlayOptions:
     ignore_timing: bool = False
     ids: tuple[str, ...] | None = None  # as given (hex or names): resolved against the log
     force: bool = False
+    spin_ns: int = SPIN_NS
 
     @property
     def bus(self) -> str:
@@ -163,6 +178,11 @@ def options_from(args: argparse.Namespace) -> PlayOptions:
     loops = getattr(args, "loop", 1)
     if loops is None or loops < 0:
         raise ConfigError("--loop", loops, "must be a whole number >= 0 (0: until Ctrl-C)")
+    spin_us = getattr(args, "spin_us", SPIN_NS // 1000)
+    if spin_us is None or not 0 <= spin_us <= MAX_SPIN_US:
+        raise ConfigError(
+            "--spin-us", spin_us, f"must be a whole number of us from 0 to {MAX_SPIN_US}"
+        )
     ids = getattr(args, "ids", None)
     given = None
     if ids is not None:
@@ -177,6 +197,7 @@ def options_from(args: argparse.Namespace) -> PlayOptions:
         ignore,
         given,
         bool(getattr(args, "force", False)),
+        spin_us * 1000,
     )
 
 
@@ -410,8 +431,15 @@ def nearest_rank(hist: Counter[int], q: float) -> int | None:
     return max(hist)
 
 
+def spin_for(gap_ns: int | None, spin_ns: int, share: float = SPIN_SHARE) -> int:
+    """The spin before a frame due ``gap_ns`` after the previous one (None: the first)."""
+    if gap_ns is None:
+        return spin_ns
+    return max(0, min(spin_ns, int(share * gap_ns)))
+
+
 class Pacer:
-    """Waits for absolute monotonic times: sleep to ``spin_ns`` before, then spin."""
+    """Waits for absolute monotonic times: sleep until the spin before, then spin."""
 
     def __init__(
         self,
@@ -424,9 +452,12 @@ class Pacer:
         self.sleep = sleep
         self.should_stop = should_stop
         self.spin_ns = spin_ns
+        self._last_target: int | None = None
 
     def wait_until(self, target: int) -> int | None:
         """The clock when ``target`` has come, or None when told to stop meanwhile."""
+        last, self._last_target = self._last_target, target
+        spin = spin_for(None if last is None else target - last, self.spin_ns)
         while True:
             now = self.clock()
             left = target - now
@@ -434,8 +465,8 @@ class Pacer:
                 return now
             if self.should_stop():
                 return None
-            if left > self.spin_ns:
-                self.sleep(min((left - self.spin_ns) / 1e9, MAX_SLEEP_S))
+            if left > spin:
+                self.sleep(min((left - spin) / 1e9, MAX_SLEEP_S))
 
 
 @dataclass
@@ -562,11 +593,22 @@ def play_main(args: argparse.Namespace, reader: LogReader, window: Window) -> in
 def _empty(plan: Plan, sel: Selection) -> str | None:
     if plan.frames:
         return None
-    chosen = "all ids but COMMAND" if sel.ids is None else ", ".join(f"{i:#x}" for i in sel.ids)
+    chosen = (
+        "all ids but COMMAND" if sel.ids is None else ", ".join(f"{i:#x}" for i in sorted(sel.ids))
+    )
     return f"no frame to send: {', '.join(sel.topics)} hold none of {chosen} in the window"
 
 
-def _run(args, reader, window, opts, roles, sel, plan) -> int:
+def _run(
+    args: argparse.Namespace,
+    reader: LogReader,
+    window: Window,
+    opts: PlayOptions,
+    roles: FrameRoles,
+    sel: Selection,
+    plan: Plan,
+) -> int:
+    """Open the bus and play; the summary on stdout."""
     from drivers.bus import BusLost, BusOpenError, RigBus, open_bus
     from hil.commands.common import Stopper
 
@@ -582,7 +624,7 @@ def _run(args, reader, window, opts, roles, sel, plan) -> int:
     progress = _Progress(not quiet, plan.frames, opts.loops)
     t_wall = time.monotonic()
     with Stopper() as stopper, bus:
-        pacer = Pacer(should_stop=stopper.event.is_set)
+        pacer = Pacer(should_stop=stopper.event.is_set, spin_ns=opts.spin_ns)
         stats = PlayStats()
         frames = _frame_source(reader, window, sel, plan, stopper.event.is_set)
         switch = sys.getswitchinterval()
@@ -603,7 +645,13 @@ def _run(args, reader, window, opts, roles, sel, plan) -> int:
     return 128 + stopper.signal if stopper.signal is not None else 0
 
 
-def _frame_source(reader, window, sel, plan, should_stop) -> Callable[[], Iterator]:
+def _frame_source(
+    reader: LogReader,
+    window: Window,
+    sel: Selection,
+    plan: Plan,
+    should_stop: Callable[[], bool],
+) -> Callable[[], Iterator[tuple[int, can.Message]]]:
     """Each pass's frames: from memory when the selection is small (held since it was
     counted), else read ahead by a thread (a chunk of the log takes milliseconds to decode)."""
     held = plan.held
@@ -672,7 +720,15 @@ def _signal_name(signum: int) -> str:
     return signal.Signals(signum).name
 
 
-def summary(opts, reader, sel, plan, roles, stats: PlayStats, wall_s: float) -> dict:
+def summary(
+    opts: PlayOptions,
+    reader: LogReader,
+    sel: Selection,
+    plan: Plan,
+    roles: FrameRoles,
+    stats: PlayStats,
+    wall_s: float,
+) -> dict:
     """The replay's summary (what ``--json`` prints)."""
     return {
         "bus": opts.bus,
