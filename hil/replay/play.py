@@ -256,7 +256,7 @@ class FrameRoles:
         if ident in self.daemon_own:
             return None
         if ident in self.names:
-            return "the rig's frame (a second rig on the bus)"
+            return "the rig's frame (it would pose as a rig to a daemon on the bus)"
         return "not the daemon's id"
 
 
