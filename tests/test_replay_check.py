@@ -396,14 +396,8 @@ def test_bad_input_exits_2_with_a_clear_line(capsys, tmp_path, saturating):
     assert rc == 2 and "revision 0" in err
 
 
-def test_bus_is_not_available_until_the_play_module_exists(capsys, saturating):
-    import importlib.util
-
-    if importlib.util.find_spec("hil.replay.play") is not None:
-        pytest.skip("hil.replay.play exists: --bus is its tests'")
-    rc, _, err = hil(capsys, "replay", str(saturating), "--bus", "vcan0")
-    assert rc == 3 and "not available yet" in err
-    rc, _, err = hil(capsys, "replay", str(saturating), "--bus", "vcan0", "--check")
+def test_bus_is_one_of_the_exclusive_modes(capsys, saturating):
+    rc, _, err = hil(capsys, "replay", str(saturating), "--bus", "virtual:x", "--check")
     assert rc == 2 and "choose exactly one" in err
 
 

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 import time
 from pathlib import Path
 
-from hil.commands.common import EXIT_CONFIG, EXIT_NOT_AVAILABLE, Progress, finite
+from hil.commands.common import EXIT_CONFIG, Progress, finite
 from hil.replay.window import WindowError, add_window_arguments
 from hil.schema import ConfigError
 
@@ -31,16 +30,8 @@ Back from an MCAP log of `hil sim` or `hil run` (a rotated set is read as one ru
 run's start) or summarised (--controller); --topics must keep /hil/cycle for those modes.
 Exit status: 0 all matched (--check) or the run finished (--controller); 1 a mismatch, a
 missing record or revision, or a what-if run that did not finish; 2 bad input (file,
-config, options); 3 a mode not available in this build. Details: docs/replay.md."""
-
-
-def _play_module():
-    """hil.replay.play (the --bus mode) when this build has it, else None."""
-    if importlib.util.find_spec("hil.replay.play") is None:
-        return None
-    import hil.replay.play as play
-
-    return play
+config, options) or a --bus replay refused (nothing sent); 128+N when signal N stops --bus.
+Details: docs/replay.md."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,17 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--log-dir", metavar="DIR", help="--controller: the new MCAP's folder (default: FILE's)"
     )
-    play = _play_module()
-    if play is not None:
-        play.add_play_arguments(parser)
-    else:
-        parser.add_argument(
-            "--bus",
-            nargs="?",
-            const="",
-            metavar="...",
-            help="frames back on a bus [not available yet]",
-        )
+    from hil.replay.play import add_play_arguments
+
+    add_play_arguments(parser)  # --bus and its options (after the shared --json and -q)
 
 
 def _mode(args: argparse.Namespace) -> str:
@@ -100,20 +83,14 @@ def run(args: argparse.Namespace) -> int:
     except WindowError as exc:
         print(f"hil replay: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    if mode == "--bus":
-        play = _play_module()
-        if play is None:
-            print(
-                "hil replay --bus: not available yet (see the project's open issues)",
-                file=sys.stderr,
-            )
-            return EXIT_NOT_AVAILABLE
     try:
         reader = open_run(args.file)
     except FileNotFoundError:
         raise ConfigError("FILE", args.file, "no such log") from None
     if mode == "--bus":
-        return play.play_main(args, reader, window)
+        from hil.replay.play import play_main
+
+        return play_main(args, reader, window)
     from hil.mcapio.topics import CYCLE
 
     if window.topics is not None and CYCLE not in window.topics:
