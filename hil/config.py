@@ -645,6 +645,93 @@ class OperationConfig:
     )
 
 
+# ---- the CiA 402 rig profile (rig.profile: cia402) ---------------------------------------
+
+
+@dataclass(frozen=True)
+class Cia402Config:
+    """The CiA 402 drive of ``rig.profile: cia402`` (docs/cia402.md): CANopen node, objects."""
+
+    node_id: int = field(
+        default=1, metadata={"doc": "the drive's CANopen node id", "ge": 1, "le": 127}
+    )
+    eds: str | None = field(
+        default=None,
+        metadata={
+            "doc": "the drive's EDS/DCF file; null: the standard CiA 402 object list shipped in the package (plant_emulator/cia402.eds)",
+            "max_length": 4096,
+        },
+    )
+    rated_torque_nm: float | None = field(
+        default=None,
+        metadata={
+            "doc": "the torque that 1000 per mille of target torque 0x6071 is; null: read from the drive's motor rated torque 0x6076 by SDO (a value here is used instead, and a drive that disagrees by more than 1 % is a warning)",
+            "unit": "Nm",
+            "gt": 0,
+            "le": MAX_COMMAND,
+        },
+    )
+    polarity: Literal["normal", "reversed"] = field(
+        default="normal",
+        metadata={
+            "doc": "written to polarity 0x607E: normal 0x00, reversed 0xC0 (position and velocity polarity bits)"
+        },
+    )
+    quick_stop_option_code: int = field(
+        default=2,
+        metadata={
+            "doc": "written to 0x605A: what quick stop (a daemon FAULT while enabled) does; 0-4 end in switch on disabled, 5-8 stay in quick stop active",
+            "ge": 0,
+            "le": 8,
+        },
+    )
+    heartbeat_ms: int = field(
+        default=100,
+        metadata={
+            "doc": "the drive's producer heartbeat time written to 0x1017; the daemon consumes it with operation.rig_heartbeat_timeout_s, which must be longer",
+            "unit": "ms",
+            "ge": 1,
+            "le": 10_000,
+        },
+    )
+    sdo_timeout_s: float = field(
+        default=0.5,
+        metadata={
+            "doc": "start-up: how long one SDO answer is awaited",
+            "unit": "s",
+            "gt": 0,
+            "le": 10,
+        },
+    )
+
+
+def check_cia402(cfg: ExperimentConfig) -> None:
+    """What ``rig.profile: cia402`` needs of the rest: torque, a 32-bit counter, a heartbeat
+    timeout longer than the drive's heartbeat period."""
+    if cfg.rig.profile != "cia402":
+        return
+    allowed = "the cia402 profile is cyclic synchronous torque only (CiA 402 has no voltage mode: keep rig.profile hilrig)"
+    if cfg.limits.command_mode != "torque":
+        raise ConfigError("limits.command_mode", cfg.limits.command_mode, allowed)
+    if hasattr(cfg.rig.model, "input_unit"):
+        raise ConfigError(
+            "rig.model.type", cfg.rig.model.type, f"is a voltage-input model: {allowed}"
+        )
+    if cfg.encoder.counter_bits != 32:
+        raise ConfigError(
+            "encoder.counter_bits",
+            cfg.encoder.counter_bits,
+            "must be 32 with rig.profile cia402 (position actual value 0x6064 is INTEGER32)",
+        )
+    timeout = cfg.operation.rig_heartbeat_timeout_s
+    if timeout is not None and timeout * 1000 <= cfg.cia402.heartbeat_ms:
+        raise ConfigError(
+            "operation.rig_heartbeat_timeout_s",
+            timeout,
+            f"must be longer than the drive's heartbeat, cia402.heartbeat_ms = {cfg.cia402.heartbeat_ms}",
+        )
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
     """One experiment, fully resolved."""
@@ -687,6 +774,7 @@ class ExperimentConfig:
     setpoint: SetpointConfig = field(default_factory=SetpointConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     operation: OperationConfig = field(default_factory=OperationConfig)
+    cia402: Cia402Config = field(default_factory=Cia402Config)
 
     def __post_init__(self) -> None:
         vmax = self.limits.speed_max_rad_s
@@ -699,6 +787,7 @@ class ExperimentConfig:
         t = self.timing
         check_command_delay(t.cycle_mode, t.plant_clock, t.computation_delay_s)  # the rig's rule
         check_cycles(self.duration_s, t.period_s, "duration_s")
+        check_cia402(self)
 
     @property
     def command_delay_s(self) -> float:

@@ -252,6 +252,12 @@ class DriveParams:
 class RigConfig:
     """The rig as the emulator plays it (also what `hil model info` describes)."""
 
+    profile: Literal["hilrig", "cia402"] = field(
+        default="hilrig",
+        metadata={
+            "doc": "rig profile: hilrig (this project's DBC, torque or voltage) or cia402 (a CANopen CiA 402 drive, cyclic synchronous torque; the `cia402:` section)"
+        },
+    )
     model: RigModel = field(
         default_factory=ThreeInertiaParams, metadata={"doc": "plant model, by `type`"}
     )
