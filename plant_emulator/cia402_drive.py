@@ -216,18 +216,21 @@ class Cia402Drive:
     def _value(self, index: int, sub: int = 0) -> int:
         """An object's value as the master wrote it (or the EDS default)."""
         obj = self.node._find_object(index, sub)
-        return obj.decode_raw(self.node.get_data(index, sub))
+        raw = self.node.data_store.get(index, {}).get(sub)
+        if raw is None:
+            return obj.value if obj.value is not None else (obj.default or 0)
+        return obj.decode_raw(raw)
 
     def _read_object(self, index: int, subindex: int, od: Any) -> int | None:
-        """Live values for SDO reads of the drive's process objects."""
+        """Live values for SDO reads of the drive's process objects (None: the stored one)."""
         live = {
-            0x6041: self.statusword,
-            0x6061: self.mode_display,
-            0x6064: self._position(),
-            0x6077: self._torque_actual_permille(),
-            0x603F: self.error_code,
-        }
-        return live.get(index)
+            0x6041: lambda: self.statusword,
+            0x6061: lambda: self.mode_display,
+            0x6064: self._position,
+            0x6077: self._torque_actual_permille,
+            0x603F: lambda: self.error_code,
+        }.get(index)
+        return None if live is None else live()
 
     # ---- boot, NMT, heartbeat -----------------------------------------------------------
 
@@ -477,10 +480,6 @@ class Cia402Drive:
         else:
             self._t_sync = now - self._t0
         self._advance_to(self._t_sync)
-        if self.state == FAULT_REACTION_ACTIVE:
-            self._enter(FAULT)  # 14, automatic once the torque is off
-        elif self.state == QUICK_STOP_ACTIVE and self._qs_code() in QUICK_STOP_TO_DISABLED:
-            self._enter(SWITCH_ON_DISABLED)  # 12, automatic: the torque went to zero at 11
         frame = self._tpdo()
         if not self._lockstep and not self._immediate and self._pending_sync_u is not None:
             self._u, self._pending_sync_u = self._pending_sync_u, None
@@ -531,7 +530,16 @@ class Cia402Drive:
 
     # ---- faults -------------------------------------------------------------------------
 
+    def _automatic(self) -> None:
+        """The transitions the drive makes by itself once the torque is off (it went to zero
+        on entering): 14 and, with option codes 0-4, 12."""
+        if self.state == FAULT_REACTION_ACTIVE:
+            self._enter(FAULT)
+        elif self.state == QUICK_STOP_ACTIVE and self._qs_code() in QUICK_STOP_TO_DISABLED:
+            self._enter(SWITCH_ON_DISABLED)
+
     def _watchdogs(self, now: float) -> list[can.Message]:
+        self._automatic()
         if not self._drive_on():
             return []
         s = self.settings

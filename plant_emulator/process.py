@@ -53,6 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         const="realtime",
         help="plant time follows the monotonic clock (overrides timing.plant_clock)",
     )
+    parser.add_argument(
+        "--profile",
+        choices=("hilrig", "cia402"),
+        help="the rig profile to play: hilrig (the DBC) or cia402 (a CANopen CiA 402 drive, "
+        "node cia402.node_id); default: the config's rig.profile",
+    )
     parser.add_argument("--seed", type=int, default=0, help="encoder-noise seed (default 0)")
     parser.add_argument(
         "--boot-file",
@@ -125,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
     from plant_emulator.models import make_plant
 
     cfg = load_config(args.config)
+    if (getattr(args, "profile", None) or cfg.rig.profile) == "cia402":
+        return _run_cia402(args, cfg)
     try:
         settings = EmulatorSettings.from_config(cfg, plant_clock=args.plant_clock)
     except ConfigError as exc:
@@ -177,6 +185,69 @@ def run(args: argparse.Namespace) -> int:
             "serve_cpu_s": time.process_time() - cpu0,
             "serve_wall_s": time.monotonic() - wall0,
         }
+        if args.stats_json:
+            Path(args.stats_json).write_text(json.dumps(counters, indent=1))
+        if not args.quiet:
+            print(f"hil emulate: stopped: {json.dumps(counters)}", file=sys.stderr)
+    finally:
+        if sink is not None:
+            sink.close()
+        raw_bus.shutdown()
+    return status
+
+
+def _run_cia402(args: argparse.Namespace, cfg) -> int:
+    """``--profile cia402``: the plant behind an emulated CiA 402 drive (its own NMT, SDO
+    server, PDOs and state machine: plant_emulator/cia402_drive.py)."""
+    from plant_emulator.cia402_drive import Cia402Drive, DriveSettings
+    from plant_emulator.emulator import serve
+    from plant_emulator.models import make_plant
+
+    if cfg.limits.command_mode != "torque" or hasattr(cfg.rig.model, "input_unit"):
+        raise ConfigError(
+            "rig.profile",
+            "cia402",
+            "the emulated CiA 402 drive plays cyclic synchronous torque: a torque-input rig "
+            "model and limits.command_mode torque",
+        ).with_file(args.config)
+    settings = DriveSettings.from_config(cfg, plant_clock=args.plant_clock)
+    plant = make_plant(cfg.rig, cfg.encoder, seed=args.seed)
+    try:
+        raw_bus = open_bus_from(cfg.bus, args)
+    except BusOpenError as exc:
+        print(f"hil emulate: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    nid = settings.node_id
+    ids = (0x000, 0x080, 0x200 + nid, 0x600 + nid)  # NMT, SYNC, RPDO1, SDO requests
+    sink, status = None, EXIT_OK
+    try:
+        drive = Cia402Drive(settings, plant)
+        bus = RigBus(
+            raw_bus,
+            can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids],
+            receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
+        )
+        sink, drive.on_state = _state_sink(args, cfg, settings)
+        stop = threading.Event()
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: stop.set())
+        end = None if args.duration is None else time.monotonic() + args.duration
+        if not args.quiet:
+            print(
+                f"hil emulate: CiA 402 drive node {nid} on {raw_bus.channel_info}, "
+                f"{settings.plant_clock}, {settings.cycle_mode}",
+                file=sys.stderr,
+                flush=True,
+            )
+        try:
+            serve(
+                bus, drive, lambda: stop.is_set() or (end is not None and time.monotonic() >= end)
+            )
+        except BusLost as exc:
+            print(f"hil emulate: {exc}", file=sys.stderr)
+            status = EXIT_BUS_LOST
+        counters = {**drive.counters(), "bus": dict(bus.stats), "states": drive.state_log}
         if args.stats_json:
             Path(args.stats_json).write_text(json.dumps(counters, indent=1))
         if not args.quiet:

@@ -128,6 +128,36 @@ def _lock_key(raw_bus, cfg) -> str:
     return rig_lock_key(interface, str(channel), cfg.bus.node_id, cfg.bus.id_base)
 
 
+class _Profile:
+    """A rig profile other than hilrig: its factory, its receive filters, its start-up."""
+
+    def __init__(self, cfg):
+        from hil.daemon.cia402_rig import Cia402Settings, cia402_profile
+
+        self.make = cia402_profile(cfg)
+        self.filters = Cia402Settings.from_config(cfg).filters()
+
+    @staticmethod
+    def start(loop) -> None:
+        """Before the first cycle: the link follows the supervisor and starts the drive."""
+        loop.rig.follow(loop.supervisor)
+        loop.rig.start_up()
+
+
+def _rig_profile(cfg) -> _Profile | None:
+    """``rig.profile``: None for hilrig (the loop's default link)."""
+    return _Profile(cfg) if cfg.rig.profile == "cia402" else None
+
+
+def profile_errors(profile: _Profile | None) -> tuple[type[BaseException], ...]:
+    """The start-up errors of a profile, ended as an ``error`` result (exit status 1)."""
+    if profile is None:
+        return ()
+    from hil.daemon.cia402_rig import Cia402StartError
+
+    return (Cia402StartError,)
+
+
 def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock, instance):
     """The loop over the opened bus until it ends; a lost bus is an ``error`` result."""
     from drivers.bus import BusLost, RigBus
@@ -140,9 +170,10 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
     from hil.mcapio import CONFIG, config_record
 
     sink.put(CONFIG, config_record(cfg, source=str(args.config)), 0 if args.lockstep else None)
+    profile = _rig_profile(cfg)
     bus = RigBus(
         raw_bus,
-        can_filters=proto.filters(DAEMON_RX),
+        can_filters=proto.filters(DAEMON_RX) if profile is None else profile.filters,
         receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
     )
     boot, boot_warning = next_boot_counter(instance)
@@ -165,6 +196,7 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
             keep_traces=sock is None,
             boot_counter=boot,
             notifier=Notifier(),
+            **({} if profile is None else {"rig_profile": profile.make}),
         )
         loop.event("info", f"daemon boot counter {boot} (instance {instance})")
         if boot_warning:
@@ -179,8 +211,14 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
         if bitrate.warning:
             loop.event("warning", f"bus: {bitrate.warning}")
         try:
+            if profile is not None:
+                profile.start(loop)
             with control_socket(loop, sock, cfg.operation.ctl_group):
                 return loop.run()
+        except profile_errors(profile) as exc:
+            loop.event("error", f"rig start-up: {exc}")
+            loop.result.state, loop.result.reason = "error", f"rig start-up: {exc}"
+            return loop.result
         except BusLost as exc:
             loop.result.state, loop.result.reason = "error", str(exc)
             return loop.result
