@@ -136,7 +136,9 @@ class Drive:
 
 
 def _loop_run(cfg, drive_cls=Cia402Drive, during=None, clock=None):
-    """The loop as `hil run` wires a cia402 config (its _Profile), armed at start."""
+    """The loop as `hil run` wires a cia402 config (its _Profile), armed at start;
+    ``during(call, drive thread, loop)`` runs before each cycle and stops the run when true
+    (a signal's stop: the ramp, then mode 0)."""
     channel = f"test-cia402-{uuid.uuid4().hex}"
     profile = _rig_profile(cfg)
     sink = Keep()
@@ -145,11 +147,9 @@ def _loop_run(cfg, drive_cls=Cia402Drive, during=None, clock=None):
         try:
             calls = {"n": 0}
 
-            def should_stop():
+            def should_stop():  # `during` may act on the drive, and stop the run (True)
                 calls["n"] += 1
-                if during is not None:
-                    during(calls["n"], emu)
-                return False
+                return bool(during is not None and during(calls["n"], emu, loop))
 
             loop = ControlLoop(
                 cfg,
@@ -185,9 +185,15 @@ def _legal(log: list[str]) -> None:
         assert ok, f"{a} -> {b} is not a transition of CiA 402 ({log})"
 
 
+def _running_fast(call, emu, loop) -> bool:
+    """Stop once the drive runs the load above 20 rad/s (a loaded machine skips deadlines:
+    a fixed duration may end before the walk)."""
+    return loop.rig.drive == "OPERATION ENABLED" and loop.supervisor.last_step.speed_rad_s > 20
+
+
 def test_the_walk_up_to_operation_enabled_and_down_on_stop():
-    res, loop, drive, sink = _loop_run(_cfg(duration_s=0.5))
-    assert res.state == "finished", res.reason
+    res, loop, drive, sink = _loop_run(_cfg(duration_s=20.0), during=_running_fast)
+    assert res.state == "stopped", res.reason
     # the drive's own log: up 2, 3, 4; down on the stop's mode 0 by shutdown (8)
     assert drive.state_log == [*UP, drv.READY_TO_SWITCH_ON]
     _legal(drive.state_log)
@@ -201,11 +207,14 @@ def test_the_walk_up_to_operation_enabled_and_down_on_stop():
 
 
 def test_a_drive_fault_walks_down_to_fault_and_faults_the_daemon():
-    def fault_at_60(n, emu):
-        if n == 60:
+    injected = []
+
+    def fault_when_enabled(n, emu, loop):
+        if loop.rig.drive == "OPERATION ENABLED" and not injected:
+            injected.append(n)
             emu.drive._outbox.frames.extend(emu.drive.inject_fault())  # EMCY at the next frame
 
-    res, loop, drive, _ = _loop_run(_cfg(duration_s=30.0), during=fault_at_60)
+    res, loop, drive, _ = _loop_run(_cfg(duration_s=30.0), during=fault_when_enabled)
     assert res.state == "fault" and "EMCY 0x5000" in res.reason, res.reason
     assert drive.state_log == [*UP, drv.FAULT_REACTION_ACTIVE, drv.FAULT]
     _legal(drive.state_log)
@@ -229,8 +238,10 @@ class FaultedDrive(Cia402Drive):
 
 
 def test_a_latched_drive_fault_is_cleared_by_the_reset_edge_on_arming():
-    res, loop, drive, _ = _loop_run(_cfg(duration_s=0.4), drive_cls=FaultedDrive)
-    assert res.state == "finished", res.reason
+    res, loop, drive, _ = _loop_run(
+        _cfg(duration_s=20.0), drive_cls=FaultedDrive, during=_running_fast
+    )
+    assert res.state == "stopped", res.reason
     assert drive.state_log == [
         drv.SWITCH_ON_DISABLED,
         drv.FAULT_REACTION_ACTIVE,
@@ -243,10 +254,11 @@ def test_a_latched_drive_fault_is_cleared_by_the_reset_edge_on_arming():
 
 
 class SilentDrive(Cia402Drive):
-    """A drive whose heartbeat stops after a while (its PDOs go on)."""
+    """A drive whose heartbeat stops once it has been enabled (its PDOs go on)."""
 
     def _heartbeat_due(self, now):
-        return [] if self.stats["syncs"] > 60 else super()._heartbeat_due(now)
+        silent = self.stats["state_operation_enabled"] > 0
+        return [] if silent else super()._heartbeat_due(now)
 
 
 def test_drive_heartbeat_loss_faults_the_daemon():
