@@ -322,6 +322,24 @@ def test_a_missing_drive_is_a_start_up_error(tmp_path, monkeypatch, capsys):
     assert "SDO read 0x6076:0" in out["reason"], out["reason"]
 
 
+@pytest.mark.parametrize(
+    ("eds", "said"),
+    [("missing.eds", "not a readable EDS"), ("short.eds", "lacks objects the cia402 profile uses")],
+)
+def test_a_bad_eds_is_a_config_error_before_any_bus(tmp_path, capsys, eds, said):
+    text = drv.EDS_PATH.read_text()
+    (tmp_path / "short.eds").write_text(text.replace("[6076]", "[6099]"))
+    d = config_to_dict(load_config(SHIPPED))
+    d["cia402"]["eds"] = str(tmp_path / eds)
+    d["bus"]["channel"] = f"test-cia402-{uuid.uuid4().hex}"
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(d))
+    assert main(["run", str(path), "--arm", "--log-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "cia402.eds = " in err and said in err, err
+    assert not list(tmp_path.glob("*.mcap"))  # nothing opened, nothing logged
+
+
 # ---- config --------------------------------------------------------------------------------
 
 

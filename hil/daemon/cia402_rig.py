@@ -101,6 +101,28 @@ class Cia402Settings:
 
         return self.eds or str(files("plant_emulator") / "cia402.eds")
 
+    def check_eds(self) -> None:
+        """A ConfigError (exit 2, before any bus) for an EDS that cannot be read or parsed,
+        or that lacks an object the profile uses."""
+        import canopen
+
+        from hil.schema import ConfigError
+
+        try:
+            od = canopen.import_od(self.eds_path, self.node_id)
+        except Exception as exc:
+            raise ConfigError("cia402.eds", self.eds, f"is not a readable EDS/DCF: {exc}") from None
+        used = (0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x605A, 0x6060, 0x6072, 0x6076, 0x607E)
+        missing = [
+            f"{i:#06x}" for i in (*used, *(i for i, _ in RPDO_MAP + TPDO_MAP)) if i not in od
+        ]
+        if missing:
+            raise ConfigError(
+                "cia402.eds",
+                self.eds,
+                f"lacks objects the cia402 profile uses: {', '.join(missing)}",
+            )
+
     def filters(self) -> list[dict]:
         """What the daemon receives: TPDO1, EMCY, heartbeat, SDO answers."""
         nid = self.node_id
