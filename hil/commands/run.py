@@ -81,6 +81,10 @@ def run(args: argparse.Namespace) -> int:
             "to arm it with `hil ctl arm`",
         )
     duration = daemon_duration(args, cfg, sock)
+    if cfg.rig.profile == "cia402":  # its EDS before any bus (a bad one: status 2)
+        from hil.daemon.cia402_rig import Cia402Settings
+
+        Cia402Settings.from_config(cfg).check_eds()
     requested = checked_requested_bitrate(cfg.bus, args)  # a bad one: status 2, nothing opened
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     checked_bus_load(cfg, proto, requested.bitrate)  # the plan at the bitrate asked for
