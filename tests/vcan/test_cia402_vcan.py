@@ -56,7 +56,10 @@ def test_cia402_step_experiment_and_state_walk_on_vcan(vcan_channel, tmp_path) -
         by = LogReader(s["log"]).by_topic()
         cyc = by["/hil/cycle"]
         running = [c for c in cyc if c["state"] == "running"]
-        assert len(running) == 300 and running[-1]["speed_rad_s"] > 30  # the 50 rad/s step
+        # running from the cycle the drive's heartbeat (100 ms of wall time) made it ready
+        # to the 300th, then the stop ramp: the 50 rad/s step under way
+        assert len(running) >= 100 and running[-1]["seq"] == 299, len(running)
+        assert running[-1]["speed_rad_s"] > 30, running[-1]
         assert cyc[-1]["state"] == "stopped"
         walk = [
             m["message"].split("-> ")[1]
