@@ -31,6 +31,9 @@ DAEMON_PATH = (
     "hil/control",
     "drivers",
     "plant_emulator/emulator.py",
+    "plant_emulator/cia402_drive.py",
+    "hil/mcapio/live.py",
+    "hil/replay/play.py",
 )
 
 
