@@ -960,9 +960,21 @@ def load_yaml(text: str) -> object:
             loader.dispose()
 
 
+def shipped_config_path(name: str | Path) -> Path:
+    """``name`` itself when it exists; else a bare shipped name (``dulf_dc_motor`` or
+    ``dulf_dc_motor.yaml``, no folder) is the shipped config of that name; else ``name``
+    (whose read then fails, naming it). A local file always wins over a shipped one."""
+    path = Path(name)
+    if path.exists() or path.parent != Path("."):
+        return path
+    shipped = CONFIG_DIR / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    return shipped if shipped.is_file() else path
+
+
 def load_config(path: str | Path) -> ExperimentConfig:
-    """Load and validate one YAML experiment file (bounded: see :func:`load_yaml`)."""
-    path = Path(path)
+    """Load and validate one YAML experiment file (bounded: see :func:`load_yaml`); a bare
+    shipped name with no such local file is the shipped config (:func:`shipped_config_path`)."""
+    path = shipped_config_path(path)
     try:
         data = load_yaml(_read_bounded(path))
     except ConfigError as exc:

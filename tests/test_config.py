@@ -115,3 +115,18 @@ def test_readme_config_reference_is_current() -> None:
     assert readme[start:end] == reference_markdown(), (
         "README config reference is stale: run `hil config reference`"
     )
+
+
+def test_a_bare_shipped_name_loads_the_shipped_config(tmp_path, monkeypatch) -> None:
+    from hil.config import CONFIG_DIR, config_to_dict, load_config
+
+    monkeypatch.chdir(tmp_path)
+    shipped = config_to_dict(load_config(CONFIG_DIR / "dulf_dc_motor.yaml"))
+    assert config_to_dict(load_config("dulf_dc_motor")) == shipped
+    assert config_to_dict(load_config("dulf_dc_motor.yaml")) == shipped
+    # a local file of that name wins, and a folder is never redirected to the shipped ones
+    local = (CONFIG_DIR / "dulf_dc_motor.yaml").read_text().replace("name:", "name: local #", 1)
+    (tmp_path / "dulf_dc_motor.yaml").write_text(local)
+    assert config_to_dict(load_config("dulf_dc_motor.yaml")) != shipped
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "sub" / "ma_hori_stable.yaml")
