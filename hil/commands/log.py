@@ -1,4 +1,4 @@
-"""`hil log info FILE` and `hil log recover FILE [-o OUT]`."""
+"""`hil log info FILE`, `hil log recover FILE [-o OUT]` and `hil log export FILE --csv DIR`."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 from hil.schema import ConfigError
 
-HELP = "MCAP log tools: info (channels, counts, duration, gaps), recover (a killed run's file)"
+HELP = "MCAP log tools: info (channels, counts, duration, gaps), recover (a killed run's file), export (CSV)"
 DESCRIPTION = """\
 MCAP log tools.
 
@@ -20,6 +20,10 @@ MCAP log tools.
                         and say what was lost; OUT is written to a temporary file beside it
                         and renamed when done (a failed recover leaves nothing); OUT that
                         is FILE itself, also through a link, is refused
+  export FILE --csv DIR each topic as DIR/<topic>.csv (/hil/cycle -> hil_cycle.csv): a
+                        header row, nested keys joined with '.', an array as one cell of
+                        space-separated items, NaN/inf as nan/inf, a missing field empty;
+                        --start/--end/--topics choose what is written; --force overwrites
 
 Every reader in this project (replay, report, info) opens an unfinished file through the
 recovery path; `recover` writes the result out for other tools (Foxglove, the mcap CLI).
@@ -38,6 +42,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rec.add_argument("-f", "--force", action="store_true", help="overwrite OUT if it exists")
     rec.add_argument("--json", action="store_true", help="print the report as JSON")
     rec.set_defaults(_run=run_recover)
+    exp = sub.add_parser("export", help="each topic of FILE as a CSV in DIR")
+    exp.add_argument("file", help="MCAP log (finished or killed; a part of a rotated set)")
+    exp.add_argument("--csv", required=True, metavar="DIR", help="folder for the CSV files")
+    exp.add_argument("-f", "--force", action="store_true", help="overwrite CSVs in DIR")
+    from hil.replay.window import add_window_arguments
+
+    add_window_arguments(exp)
+    exp.set_defaults(_run=run_export)
 
 
 def _existing(path: str) -> Path:
@@ -83,6 +95,31 @@ def run_recover(args: argparse.Namespace) -> int:
     else:
         print(report.summary())
         print(f"wrote {out}")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from hil.replay.window import Window, WindowError, open_run
+    from hil.report.export import existing, export_csv
+
+    src = _existing(args.file)
+    try:
+        window = Window.from_args(args)
+    except WindowError as exc:
+        raise ConfigError("window", "", str(exc)) from None
+    out = Path(args.csv)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--csv", str(out), "exists and is not a folder")
+    reader = open_run(src)
+    clash = existing(out, {t for t, _ in reader.channels().items()})
+    if clash and not args.force:
+        raise ConfigError("--csv", str(out), f"holds {clash[0].name}; pass --force to overwrite")
+    try:
+        paths = export_csv(reader, out, window)
+    except ValueError as exc:
+        raise ConfigError("FILE", args.file, str(exc)) from None
+    for topic, path in paths.items():
+        print(f"{topic} -> {path}")
     return 0
 
 
