@@ -1,0 +1,277 @@
+"""`hil report`: its figures read back against the log, and its step metrics against `hil sim`.
+
+The logs are real: a lockstep `hil sim` run (plant state in the file) and a `hil sim
+--wall-clock` run (real wake lateness). Every expectation is computed here from the log's
+records through LogReader, independently of hil.report.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.mcapio.reader import LogReader
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "ma_hori_stable.yaml"
+
+
+def _hil(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    r = subprocess.run(
+        [sys.executable, "-m", "hil", *args], capture_output=True, text=True, timeout=300
+    )
+    if check:
+        assert r.returncode == 0, r.stderr
+    return r
+
+
+def _sim(tmp: Path, *extra: str) -> tuple[Path, dict]:
+    r = _hil("sim", str(CONFIG), "--log-dir", str(tmp), "--json", *extra)
+    s = json.loads(r.stdout)
+    return Path(s["log"]), s
+
+
+@pytest.fixture(scope="module")
+def lockstep(tmp_path_factory) -> tuple[Path, dict]:
+    return _sim(tmp_path_factory.mktemp("lockstep"), "--duration", "2.5")
+
+
+@pytest.fixture(scope="module")
+def wall(tmp_path_factory) -> tuple[Path, dict]:
+    return _sim(tmp_path_factory.mktemp("wall"), "--duration", "1.0", "--wall-clock")
+
+
+# --- metrics: the report's --json against hil sim's --json, two real processes ---------------
+
+
+def test_json_step_metrics_equal_what_hil_sim_printed(lockstep, tmp_path: Path) -> None:
+    log, sim = lockstep
+    r = _hil("report", str(log), "--out", str(tmp_path / "out"), "--json")
+    doc = json.loads(r.stdout)
+    (run,) = doc["runs"]
+    assert len(sim["steps"]) == 3
+    assert run["steps"] == sim["steps"]
+    assert run["steps_true_speed"] == sim["steps_true_speed"]
+    assert sorted(Path(p).name for p in doc["figures"]) == [
+        "command.png",
+        "error.png",
+        "speed.png",
+        "timing.png",
+    ]
+    assert Path(doc["html"]).is_file()
+
+
+def test_text_table_has_a_row_per_step_and_speed(lockstep, tmp_path: Path) -> None:
+    log, sim = lockstep
+    r = _hil("report", str(log), "--out", str(tmp_path))
+    rows = [ln for ln in r.stdout.splitlines() if log.stem in ln and "wrote" not in ln]
+    assert len(rows) == len(sim["steps"]) + len(sim["steps_true_speed"])
+    for m, line in zip(sim["steps"], rows, strict=False):
+        assert f"{m['overshoot_pct']:.2f}" in line
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["/nonexistent/x.mcap"], "/nonexistent/x.mcap"),
+        (["LOG", "--start", "soon"], "--start"),
+        (["LOG", "--topics", "/nope"], "/nope"),
+        (["LOG", "--start", "1000"], "no /hil/cycle records"),
+    ],
+)
+def test_bad_input_exits_2_naming_it(lockstep, tmp_path: Path, args, named) -> None:
+    log, _ = lockstep
+    argv = [str(log) if a == "LOG" else a for a in args]
+    r = _hil("report", *argv, "--out", str(tmp_path / "o"), check=False)
+    assert r.returncode == 2, r.stderr
+    assert named in r.stderr and "Traceback" not in r.stderr
+
+
+# --- figures read back ------------------------------------------------------------------------
+
+
+def _field(rec: dict, key: str) -> float:
+    v = rec.get(key)
+    if isinstance(v, bool):
+        return float(v)
+    return float(v) if isinstance(v, int | float) else math.nan
+
+
+class Expected:
+    """What each plotted field of one log should span, from LogReader records alone."""
+
+    def __init__(self, path: Path) -> None:
+        reader = LogReader(path)
+        self.cycles = list(reader.records("/hil/cycle"))
+        self.label = path.name.removesuffix(".mcap")
+        plant = reader.by_seq("/plant/state")
+        (config,) = list(reader.records("/hil/config"))
+        limits = config["config"]["limits"]
+        self.values: dict[str, np.ndarray] = {
+            k: np.array([_field(r, k) for r in self.cycles])
+            for k in (
+                "plant_time_s",
+                "speed_rad_s",
+                "setpoint_rad_s",
+                "error_rad_s",
+                "command_raw",
+                "command_applied",
+                "lateness_us",
+            )
+        }
+        n = len(self.cycles)
+        top = float(limits["output_max"])
+        bottom = -top if limits["output_min"] is None else float(limits["output_min"])
+        self.values["limits.output_max"] = np.full(n, top)
+        self.values["limits.output_min"] = np.full(n, bottom)
+        if plant:
+            wrap = 1 << 16  # short runs: no wrap; the merge is tested in test_unwrap
+            self.values["plant.motor_speed_rad_s"] = np.array(
+                [
+                    plant.get(r["seq"] % wrap, {}).get("motor_speed_rad_s", math.nan)
+                    for r in self.cycles
+                ]
+            )
+        t0_ns = next(iter(reader.messages())).log_time_ns
+        first_cycle_ns = next(iter(reader.messages(["/hil/cycle"]))).log_time_ns
+        t_first = self.values["plant_time_s"][0]
+        self.state_times = {
+            round(t_first + (m.log_time_ns - first_cycle_ns) * 1e-9, 6)
+            for m in reader.messages(["/hil/events"])
+            if m.record()["message"].startswith("state ")
+        }
+        self.t0_ns = t0_ns
+        self.saturated = any(r.get("saturated") for r in self.cycles)
+
+
+@pytest.fixture(scope="module")
+def figures(lockstep, wall):
+    from hil.report.data import load_run
+    from hil.report.figures import build_figures
+
+    paths = [lockstep[0], wall[0]]
+    runs = [load_run(p) for p in paths]
+    return {f.name: f for f in build_figures(runs)}, [Expected(p) for p in paths]
+
+
+def _lines(ax) -> dict[str, object]:
+    return {ln.get_gid(): ln for ln in ax.get_lines() if ln.get_gid() and "|" in ln.get_gid()}
+
+
+def _check_lines(ax, expected: list[Expected], fields: list[str]) -> None:
+    lines = _lines(ax)
+    want = {f"{e.label}|{f}" for e in expected for f in fields if f in e.values}
+    assert set(lines) == want  # line count and which field each draws
+    for e in expected:
+        t = e.values["plant_time_s"]
+        for f in fields:
+            if f not in e.values:
+                continue
+            line = lines[f"{e.label}|{f}"]
+            x, y = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
+            assert x.size == len(e.cycles)
+            assert (x.min(), x.max()) == (t.min(), t.max())
+            v = e.values[f]
+            assert (np.nanmin(y), np.nanmax(y)) == (np.nanmin(v), np.nanmax(v)), f
+            assert e.label in line.get_label()
+
+
+def _check_axes_text(ax, *units: str) -> None:
+    assert ax.get_title()
+    for label, unit in zip((ax.get_xlabel(), ax.get_ylabel()), units, strict=True):
+        assert f"({unit}" in label, label
+
+
+def _legend_names(ax) -> set[str]:
+    return {t.get_text() for t in ax.get_legend().get_texts()}
+
+
+def test_speed_figure(figures) -> None:
+    figs, expected = figures
+    (ax,) = figs["speed"].figure.axes
+    _check_axes_text(ax, "s", "rad/s")
+    fields = ["setpoint_rad_s", "speed_rad_s", "plant.motor_speed_rad_s"]
+    _check_lines(ax, expected, fields)
+    assert "plant.motor_speed_rad_s" in expected[0].values  # the lockstep log has the plant
+    for e in expected:
+        assert any(e.label in name for name in _legend_names(ax))
+
+
+def test_command_figure_with_limits_and_saturation(figures) -> None:
+    figs, expected = figures
+    (ax,) = figs["command"].figure.axes
+    _check_axes_text(ax, "s", "Nm")
+    fields = ["command_raw", "command_applied", "limits.output_max", "limits.output_min"]
+    _check_lines(ax, expected, fields)
+    shaded = [c for c in ax.collections if c.get_label().endswith(": saturated")]
+    assert len(shaded) == sum(e.saturated for e in expected)
+    assert expected[0].saturated  # the ma_hori_stable steps saturate
+
+
+def test_error_figure(figures) -> None:
+    figs, expected = figures
+    (ax,) = figs["error"].figure.axes
+    _check_axes_text(ax, "s", "rad/s")
+    _check_lines(ax, expected, ["error_rad_s"])
+
+
+def test_timing_figure_histogram_and_over_time(figures) -> None:
+    figs, expected = figures
+    hist, over = figs["timing"].figure.axes
+    assert hist.get_title() and "(µs)" in hist.get_xlabel() and hist.get_ylabel() == "cycles"
+    _check_axes_text(over, "s", "µs")
+    _check_lines(over, expected, ["lateness_us"])
+    stairs = {p.get_gid(): p for p in hist.patches if p.get_gid()}
+    assert set(stairs) == {f"{e.label}|lateness_us" for e in expected}
+    for e in expected:
+        values, edges, _ = stairs[f"{e.label}|lateness_us"].get_data()
+        late = e.values["lateness_us"]
+        late = late[np.isfinite(late)]
+        assert values.sum() == late.size
+        if late.max() > late.min():
+            assert (edges[0], edges[-1]) == (late.min(), late.max())
+    wall = expected[1].values["lateness_us"]
+    assert np.nanmax(wall) > 0  # the wall-clock log really has lateness to show
+
+
+def test_state_changes_are_marked(figures) -> None:
+    figs, expected = figures
+    (ax,) = figs["speed"].figure.axes
+    for i, e in enumerate(expected):
+        colour = f"C{i}"
+        marked = {
+            round(float(ln.get_xdata()[0]), 6)
+            for ln in ax.get_lines()
+            if ln.get_linestyle() == ":" and not ln.get_gid() and ln.get_color() == colour
+        }
+        assert e.state_times and marked == e.state_times
+
+
+def test_saved_pngs_are_the_figures(figures, tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    figs, _ = figures
+    for f in figs.values():
+        path = tmp_path / f"{f.name}.png"
+        path.write_bytes(f.png())
+        img = mpimg.imread(path)
+        assert img.shape[:2] == (420, 1100)
+        assert img[..., :3].std() > 0.01  # not a blank canvas
+
+
+def test_plant_seq_unwrap_merges_across_2_16() -> None:
+    from hil.report.data import merge_by_seq, unwrap_seq
+
+    cycle_seq = np.arange(65000, 70000, dtype=np.int64)
+    plant_seq = cycle_seq % (1 << 16)
+    values = cycle_seq.astype(float) * 0.5
+    merged = merge_by_seq(cycle_seq, unwrap_seq(plant_seq, cycle_seq), values)
+    assert np.array_equal(merged, values)
+    gaps = merge_by_seq(cycle_seq, cycle_seq[::2], values[::2])
+    assert np.array_equal(gaps[::2], values[::2]) and np.isnan(gaps[1::2]).all()
