@@ -67,7 +67,9 @@ def _load(args: argparse.Namespace):
         except ValueError as exc:
             raise ConfigError("FILE", name, str(exc)) from None
         if run.seq.size == 0:
-            raise ConfigError("FILE", name, "no /hil/cycle records (in the window): nothing to plot")
+            raise ConfigError(
+                "FILE", name, "no /hil/cycle records (in the window): nothing to plot"
+            )
         runs.append(run)
     _unique_labels(runs)
     return runs
@@ -124,12 +126,18 @@ def run(args: argparse.Namespace) -> int:
     try:
         from hil.report.figures import build_figures
     except ImportError as exc:
-        print(f"hil report: needs matplotlib ({exc}): pip install 'hil-fo[report]'", file=sys.stderr)
+        print(
+            f"hil report: needs matplotlib ({exc}): pip install 'hil-fo[report]'", file=sys.stderr
+        )
         return 1
     from hil.report.html import render_page
 
     first = runs[0].path
-    out = Path(args.out) if args.out else first.with_name(first.name.removesuffix(".mcap") + ".report")
+    out = (
+        Path(args.out)
+        if args.out
+        else first.with_name(first.name.removesuffix(".mcap") + ".report")
+    )
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", str(out), "exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)

@@ -243,7 +243,8 @@ def _assemble(path: Path, reader, c: _Collector, plant_log) -> RunData:
             run.notes.append((at, message))
     if not run.transitions:  # no events read: the cycles' own state field
         run.transitions = [
-            (float(t[i]), f"{a} -> {b}") for (_, a), (i, b) in zip(c.states, c.states[1:])
+            (float(t[i]), f"{a} -> {b}")
+            for (_, a), (i, b) in zip(c.states, c.states[1:], strict=False)
         ]
     run.time_base = reader.metadata().get("hil", {}).get("time_base", "")
     source = Path(plant_log) if plant_log else (None if c.plant_seq else plant_log_beside(path))

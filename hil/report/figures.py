@@ -90,12 +90,30 @@ def speed_figure(runs: Sequence[RunData]) -> ReportFigure:
     fig, (ax,) = _new_figure()
     for i, run in enumerate(runs):
         c = _colour(i)
-        _plot(ax, run, "setpoint_rad_s", run.cycle["setpoint_rad_s"], "setpoint", c,
-              drawstyle="steps-post", linewidth=1.0, alpha=0.7, linestyle="--")  # fmt: skip
+        _plot(
+            ax,
+            run,
+            "setpoint_rad_s",
+            run.cycle["setpoint_rad_s"],
+            "setpoint",
+            c,
+            drawstyle="steps-post",
+            linewidth=1.0,
+            alpha=0.7,
+            linestyle="--",
+        )
         _plot(ax, run, "speed_rad_s", run.cycle["speed_rad_s"], "measured speed", c, linewidth=1.2)
         if run.has_plant:
-            _plot(ax, run, "plant.motor_speed_rad_s", run.plant["motor_speed_rad_s"],
-                  "true motor speed (plant)", c, linewidth=0.9, linestyle=":")  # fmt: skip
+            _plot(
+                ax,
+                run,
+                "plant.motor_speed_rad_s",
+                run.plant["motor_speed_rad_s"],
+                "true motor speed (plant)",
+                c,
+                linewidth=0.9,
+                linestyle=":",
+            )
     _mark_events(ax, runs)
     ax.set_title("Motor speed: setpoint, measured (encoder) and true plant speed")
     ax.set_xlabel(_time_label(runs))
@@ -114,9 +132,18 @@ def speed_figure(runs: Sequence[RunData]) -> ReportFigure:
 def _shade_saturation(ax, run: RunData, colour: str) -> None:
     sat = np.nan_to_num(run.cycle["saturated"]) > 0
     if sat.any():
-        ax.fill_between(run.t_s, 0, 1, where=sat, step="post", color=colour, alpha=0.15,
-                        transform=ax.get_xaxis_transform(), linewidth=0,
-                        label=f"{run.label}: saturated")  # fmt: skip
+        ax.fill_between(
+            run.t_s,
+            0,
+            1,
+            where=sat,
+            step="post",
+            color=colour,
+            alpha=0.15,
+            transform=ax.get_xaxis_transform(),
+            linewidth=0,
+            label=f"{run.label}: saturated",
+        )
 
 
 def command_figure(runs: Sequence[RunData]) -> ReportFigure:
@@ -125,14 +152,30 @@ def command_figure(runs: Sequence[RunData]) -> ReportFigure:
     for i, run in enumerate(runs):
         c = _colour(i)
         _shade_saturation(ax, run, c)
-        _plot(ax, run, "command_raw", run.cycle["command_raw"], "controller output (before limits)",
-              c, linewidth=0.7, alpha=0.5)  # fmt: skip
-        _plot(ax, run, "command_applied", run.cycle["command_applied"], "command sent", c,
-              linewidth=1.2)  # fmt: skip
-        for key, arr, what in (("limits.output_max", run.output_max, "upper limit"),
-                               ("limits.output_min", run.output_min, "lower limit")):  # fmt: skip
-            _plot(ax, run, key, arr, what, c, linestyle="--", linewidth=1.0,
-                  drawstyle="steps-post")  # fmt: skip
+        _plot(
+            ax,
+            run,
+            "command_raw",
+            run.cycle["command_raw"],
+            "controller output (before limits)",
+            c,
+            linewidth=0.7,
+            alpha=0.5,
+        )
+        _plot(
+            ax,
+            run,
+            "command_applied",
+            run.cycle["command_applied"],
+            "command sent",
+            c,
+            linewidth=1.2,
+        )
+        for key, arr, what in (
+            ("limits.output_max", run.output_max, "upper limit"),
+            ("limits.output_min", run.output_min, "lower limit"),
+        ):
+            _plot(ax, run, key, arr, what, c, linestyle="--", linewidth=1.0, drawstyle="steps-post")
     _mark_events(ax, runs)
     ax.set_title("Command: controller output, command sent, its limits, saturation shaded")
     ax.set_xlabel(_time_label(runs))
@@ -151,8 +194,15 @@ def command_figure(runs: Sequence[RunData]) -> ReportFigure:
 def error_figure(runs: Sequence[RunData]) -> ReportFigure:
     fig, (ax,) = _new_figure()
     for i, run in enumerate(runs):
-        _plot(ax, run, "error_rad_s", run.cycle["error_rad_s"], "setpoint - measured speed",
-              _colour(i), linewidth=1.0)  # fmt: skip
+        _plot(
+            ax,
+            run,
+            "error_rad_s",
+            run.cycle["error_rad_s"],
+            "setpoint - measured speed",
+            _colour(i),
+            linewidth=1.0,
+        )
     ax.axhline(0.0, color="black", linewidth=0.6)
     _mark_events(ax, runs)
     ax.set_title("Tracking error: setpoint - measured speed")

@@ -82,7 +82,9 @@ def render_page(
         "<ul>",
     ]
     for info in runs_info:
-        facts = "; ".join(f"{k}: {v}" for k, v in info.items() if k != "file" and v not in ("", None))
+        facts = "; ".join(
+            f"{k}: {v}" for k, v in info.items() if k != "file" and v not in ("", None)
+        )
         parts.append(f"<li><b>{html.escape(str(info['file']))}</b> — {html.escape(facts)}</li>")
     parts.append("</ul>")
     for fig_title, caption, png in figures:
