@@ -52,6 +52,13 @@ def _colour(i: int) -> str:
     return f"C{i % 10}"
 
 
+def _dark(colour: str) -> tuple[float, float, float]:
+    """The same hue, half as bright: a second line of one file that stays its colour."""
+    from matplotlib.colors import to_rgb
+
+    return tuple(0.5 * x for x in to_rgb(colour))
+
+
 def _time_label(runs: Sequence[RunData]) -> str:
     bases = {r.time_base for r in runs if r.time_base}
     return f"time (s, {bases.pop()})" if len(bases) == 1 else "time (s)"
@@ -81,6 +88,7 @@ def _mark_events(ax, runs: Sequence[RunData]) -> None:
                 fontsize=8,
                 color=_colour(i),
                 rotation=90,
+                bbox={"facecolor": "white", "alpha": 0.7, "edgecolor": "none", "pad": 1},
             )
         for t, _text in run.notes:
             ax.axvline(t, color=_colour(i), linestyle="--", linewidth=0.8, alpha=0.6)
@@ -102,7 +110,16 @@ def speed_figure(runs: Sequence[RunData]) -> ReportFigure:
             alpha=0.7,
             linestyle="--",
         )
-        _plot(ax, run, "speed_rad_s", run.cycle["speed_rad_s"], "measured speed", c, linewidth=1.2)
+        _plot(
+            ax,
+            run,
+            "speed_rad_s",
+            run.cycle["speed_rad_s"],
+            "measured speed",
+            c,
+            linewidth=1.0,
+            alpha=0.5,
+        )
         if run.has_plant:
             _plot(
                 ax,
@@ -110,9 +127,8 @@ def speed_figure(runs: Sequence[RunData]) -> ReportFigure:
                 "plant.motor_speed_rad_s",
                 run.plant["motor_speed_rad_s"],
                 "true motor speed (plant)",
-                c,
-                linewidth=0.9,
-                linestyle=":",
+                _dark(c),
+                linewidth=1.0,
             )
     _mark_events(ax, runs)
     ax.set_title("Motor speed: setpoint, measured (encoder) and true plant speed")
@@ -122,8 +138,9 @@ def speed_figure(runs: Sequence[RunData]) -> ReportFigure:
     return ReportFigure(
         "speed",
         "Setpoint and speed",
-        "Dashed: the setpoint; solid: the speed the daemon measured from the encoder; dotted: "
-        "the emulator's true motor speed (where the plant state was logged). Vertical dotted "
+        "Dashed: the setpoint; light: the speed the daemon measured from the encoder (its "
+        "quantisation shows as noise); dark: the emulator's true motor speed (where the plant "
+        "state was logged). Vertical dotted "
         "lines: state changes; dashed: warnings and the stop.",
         fig,
     )
