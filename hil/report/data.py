@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from hil.mcapio.topics import CONFIG, CYCLE, EVENTS, PLANT_STATE
-from hil.replay.window import Window, open_run
+from hil.replay.window import Window
+from hil.report.fastread import decode, open_run_fast
 
 #: /hil/cycle fields read as floats (bools as 0/1); a missing key is NaN
 CYCLE_FIELDS = (
@@ -85,6 +86,15 @@ def _num(v) -> float:
     return math.nan
 
 
+def _floats(values: list) -> np.ndarray:
+    """Raw record values as float64: None (missing) is NaN, bools 0/1; anything else that
+    is not a number (a string where a number belongs) is NaN too."""
+    try:
+        return np.array(values, dtype=np.float64)  # None -> nan, True -> 1.0
+    except (TypeError, ValueError):
+        return np.array([_num(v) for v in values], dtype=np.float64)
+
+
 class _Collector:
     """Accumulates the topics the report needs while the log is read once."""
 
@@ -98,8 +108,10 @@ class _Collector:
         self.configs: list[dict] = []
         self.events: list[tuple[int, int, str]] = []  # (log ns, level, message)
         self.t0_ns: int | None = None
+        self._cols = list(self.cols.items())
 
     def add(self, topic: str, log_time_ns: int, rec: dict) -> None:
+        """One decoded record; values are kept raw (None: missing) and made floats once."""
         if self.t0_ns is None:
             self.t0_ns = log_time_ns
         if topic == CYCLE:
@@ -117,8 +129,9 @@ class _Collector:
             return
         self.seq.append(seq)
         self.log_t.append(log_time_ns)
-        for k, col in self.cols.items():
-            col.append(_num(rec.get(k)))
+        get = rec.get
+        for k, col in self._cols:
+            col.append(get(k))
         state = rec.get("state")
         if isinstance(state, str) and (not self.states or self.states[-1][1] != state):
             self.states.append((len(self.seq) - 1, state))
@@ -129,7 +142,7 @@ class _Collector:
             return
         self.plant_seq.append(seq)
         for k, col in self.plant_cols.items():
-            col.append(_num(rec.get(k)))
+            col.append(rec.get(k))
 
 
 def unwrap_seq(plant_seq: np.ndarray, cycle_seq: np.ndarray) -> np.ndarray:
@@ -194,8 +207,8 @@ def _steps(configs: list[dict]) -> list[tuple[float, float]]:
 def _read_plant(path: Path) -> _Collector:
     """A separate state log, whole: merging by seq keeps only the cycles read."""
     c = _Collector()
-    for m in open_run(path).messages([PLANT_STATE]):
-        c.plant(m.record())
+    for m in open_run_fast(path).messages([PLANT_STATE]):
+        c.plant(decode(m.data))
     return c
 
 
@@ -211,19 +224,19 @@ def load_run(
     """Read ``path`` (a rotated set as one run) inside ``window`` into a :class:`RunData`."""
     path = Path(path)
     window = window or Window()
-    reader = open_run(path)
+    reader = open_run_fast(path)
     c = _Collector()
     for m in window.messages(reader, [CYCLE, PLANT_STATE, CONFIG, EVENTS]):
-        c.add(m.topic, m.log_time_ns, m.record())
+        c.add(m.topic, m.log_time_ns, decode(m.data))
     if window.topics is not None and CONFIG not in window.topics:  # limits and steps still
         for m in Window().messages(reader, [CONFIG]):
-            c.configs.append(m.record())
+            c.configs.append(decode(m.data))
     return _assemble(path, reader, c, plant_log)
 
 
 def _assemble(path: Path, reader, c: _Collector, plant_log) -> RunData:
     seq = np.asarray(c.seq, dtype=np.int64)
-    cycle = {k: np.asarray(v, dtype=np.float64) for k, v in c.cols.items()}
+    cycle = {k: _floats(v) for k, v in c.cols.items()}
     t0 = c.t0_ns or 0
     log_t = (np.asarray(c.log_t, dtype=np.float64) - t0) * 1e-9
     if not np.isfinite(cycle["plant_time_s"]).any():
@@ -253,7 +266,7 @@ def _assemble(path: Path, reader, c: _Collector, plant_log) -> RunData:
     if c.plant_seq:
         pseq = unwrap_seq(np.asarray(c.plant_seq, dtype=np.int64), seq)
         for k, v in c.plant_cols.items():
-            run.plant[k] = merge_by_seq(seq, pseq, np.asarray(v, dtype=np.float64))
+            run.plant[k] = merge_by_seq(seq, pseq, _floats(v))
         run.plant_source = str(source) if source is not None else "in the file"
     return run
 

@@ -18,6 +18,7 @@ from hil.report.data import RunData
 
 WIDTH_IN, HEIGHT_IN, DPI = 11.0, 4.2, 100  # 1100 px wide: readable at 100 % in a browser
 LATENESS_BINS = 60
+ENVELOPE_BUCKETS = 2000  # per line: ~2 points per pixel column at 1100 px
 
 
 @dataclass
@@ -64,8 +65,41 @@ def _time_label(runs: Sequence[RunData]) -> str:
     return f"time (s, {bases.pop()})" if len(bases) == 1 else "time (s)"
 
 
+def envelope(y: np.ndarray, buckets: int = ENVELOPE_BUCKETS) -> np.ndarray:
+    """Indices of the samples to draw: in each of ``buckets`` equal runs of samples (the
+    remainder a run of its own), the first, the smallest and the largest, and the last
+    sample; every NaN too, so a gap stays a gap. The line drawn spans the data's exact min
+    and max and looks as the full line does at screen resolution; fewer than 4 samples per
+    bucket are drawn whole."""
+    n = y.size
+    if n <= 4 * buckets:
+        return np.arange(n)
+    width = n // buckets
+    starts = np.arange(0, n, width)
+    keep = [starts, np.minimum(starts + width, n) - 1]
+    finite = np.where(np.isfinite(y), y, np.nan)
+    for values, pick in ((np.where(np.isnan(finite), np.inf, finite), np.argmin),
+                         (np.where(np.isnan(finite), -np.inf, finite), np.argmax)):  # fmt: skip
+        main = values[: buckets * width].reshape(buckets, width)
+        keep.append(starts[:buckets] + pick(main, axis=1))
+        if n > buckets * width:
+            keep.append(np.array([buckets * width + int(pick(values[buckets * width :]))]))
+    keep.append(np.flatnonzero(~np.isfinite(y)))
+    return np.unique(np.concatenate(keep))
+
+
+def changes(y: np.ndarray) -> np.ndarray:
+    """Indices where a piecewise-constant ``y`` changes (and the first and last): drawn
+    ``steps-post`` they give the same line as every sample."""
+    if y.size < 3:
+        return np.arange(y.size)
+    same = (y[1:] == y[:-1]) | (np.isnan(y[1:]) & np.isnan(y[:-1]))
+    return np.unique(np.r_[0, np.flatnonzero(~same) + 1, y.size - 1])
+
+
 def _plot(ax, run: RunData, key: str, y: np.ndarray, label: str, colour: str, **kw) -> None:
-    (line,) = ax.plot(run.t_s, y, color=colour, label=f"{run.label}: {label}", **kw)
+    idx = changes(y) if kw.get("drawstyle") == "steps-post" else envelope(y)
+    (line,) = ax.plot(run.t_s[idx], y[idx], color=colour, label=f"{run.label}: {label}", **kw)
     line.set_gid(f"{run.label}|{key}")
 
 
@@ -146,21 +180,32 @@ def speed_figure(runs: Sequence[RunData]) -> ReportFigure:
     )
 
 
+def saturated_spans(t: np.ndarray, saturated: np.ndarray) -> list[tuple[float, float]]:
+    """(start, end) times of each run of saturated cycles; a run ends at the first cycle
+    that is not saturated (or at the last cycle)."""
+    sat = np.r_[False, np.nan_to_num(saturated) > 0, False]
+    d = np.diff(sat.astype(np.int8))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    last = t.size - 1
+    return [(float(t[a]), float(t[min(b, last)])) for a, b in zip(starts, ends, strict=True)]
+
+
 def _shade_saturation(ax, run: RunData, colour: str) -> None:
-    sat = np.nan_to_num(run.cycle["saturated"]) > 0
-    if sat.any():
-        ax.fill_between(
-            run.t_s,
-            0,
-            1,
-            where=sat,
-            step="post",
-            color=colour,
-            alpha=0.15,
+    from matplotlib.collections import PolyCollection
+
+    spans = saturated_spans(run.t_s, run.cycle["saturated"])
+    if spans:
+        boxes = [[(a, 0.0), (b, 0.0), (b, 1.0), (a, 1.0)] for a, b in spans]
+        coll = PolyCollection(
+            boxes,
             transform=ax.get_xaxis_transform(),
+            facecolor=colour,
+            alpha=0.15,
             linewidth=0,
             label=f"{run.label}: saturated",
         )
+        coll.set_gid(f"{run.label}|saturated")
+        ax.add_collection(coll)
 
 
 def command_figure(runs: Sequence[RunData]) -> ReportFigure:
