@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -28,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "ma_hori_stable.yaml"
 DURATION_S = 600
 TARGET_S = 20.0
+REPORT_TOPICS = ["/hil/cycle", "/plant/state", "/hil/config", "/hil/events"]
 ROUNDS = int(os.environ.get("HIL_BENCH_ROUNDS", "3"))
 
 
@@ -51,6 +53,7 @@ def cached_log() -> Path:
 def main() -> None:
     from hil.mcapio.reader import LogReader
     from hil.report.data import load_run
+    from hil.report.fastread import FastLogReader
     from hil.report.figures import build_figures
     from hil.report.html import render_page
 
@@ -58,16 +61,25 @@ def main() -> None:
     out = Path(tempfile.mkdtemp(prefix="bench-report-"))
     argv = [sys.executable, "-m", "hil", "report", str(log), "--out", str(out)]
 
+    cpu: list[float] = []
+
     def cli() -> None:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         subprocess.run(argv, capture_output=True, check=True)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
 
     def read_all() -> None:
         for _ in LogReader(log).messages():
             pass
 
     whole = compare_runs(
-        "hil report (subprocess)", cli, "read every message", read_all, rounds=ROUNDS
+        "hil report (subprocess)", cli, "LogReader: read every message", read_all, rounds=ROUNDS
     )
+    f0 = time.perf_counter()
+    for _ in FastLogReader(log).messages(REPORT_TOPICS):
+        pass
+    f1 = time.perf_counter()
     t0 = time.perf_counter()
     run = load_run(log)
     t1 = time.perf_counter()
@@ -79,7 +91,10 @@ def main() -> None:
     median_s = whole.case.median_us / 1e6
     whole.extra = {
         "log": f"{log.name}: {log.stat().st_size / 1e6:.1f} MB, {run.seq.size} cycles",
-        "phases (one pass, s)": f"load_run {t1 - t0:.2f}, figures {t2 - t1:.2f}, page {t3 - t2:.2f}",
+        "phases (one pass, s)": f"load_run {t1 - t0:.2f} (of which reading the report's "
+        f"topics {f1 - f0:.2f}), figures {t2 - t1:.2f}, page {t3 - t2:.2f}",
+        "hil report CPU time (user + sys, s)": f"median {sorted(cpu)[len(cpu) // 2]:.1f}",
+        "load average at the end": " ".join(f"{x:.1f}" for x in os.getloadavg()),
         "target": f"<= {TARGET_S:g} s: {'met' if median_s <= TARGET_S else 'NOT met'} "
         f"(median {median_s:.1f} s)",
     }

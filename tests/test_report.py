@@ -175,9 +175,13 @@ def _check_lines(ax, expected: list[Expected], fields: list[str]) -> None:
                 continue
             line = lines[f"{e.label}|{f}"]
             x, y = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
-            assert x.size == len(e.cycles)
-            assert (x.min(), x.max()) == (t.min(), t.max())
             v = e.values[f]
+            if line.get_drawstyle() == "steps-post":  # drawn at its changes: the same steps
+                held = y[np.searchsorted(x, t, side="right") - 1]
+                assert np.array_equal(held, v, equal_nan=True), f
+            else:
+                assert x.size == len(e.cycles)  # short runs: every sample drawn
+            assert (x.min(), x.max()) == (t.min(), t.max())
             assert (np.nanmin(y), np.nanmax(y)) == (np.nanmin(v), np.nanmax(v)), f
             assert e.label in line.get_label()
 
@@ -275,3 +279,49 @@ def test_plant_seq_unwrap_merges_across_2_16() -> None:
     assert np.array_equal(merged, values)
     gaps = merge_by_seq(cycle_seq, cycle_seq[::2], values[::2])
     assert np.array_equal(gaps[::2], values[::2]) and np.isnan(gaps[1::2]).all()
+
+
+def test_envelope_keeps_every_bucket_extreme_and_only_samples() -> None:
+    from hil.report.figures import ENVELOPE_BUCKETS, envelope
+
+    rng = np.random.default_rng(7)
+    n = 600_001  # a 10-minute 1 kHz run, not a multiple of the bucket count
+    y = np.cumsum(rng.normal(size=n))
+    y[12_345] = np.nan
+    idx = envelope(y)
+    assert np.all(np.diff(idx) > 0) and idx[0] == 0 and idx[-1] == n - 1
+    assert idx.size < 5 * ENVELOPE_BUCKETS  # decimated
+    width = n // ENVELOPE_BUCKETS
+    kept = set(idx.tolist())
+    for start in range(0, n, width):  # each bucket's own min and max, found by hand
+        chunk = y[start : start + width]
+        finite = np.flatnonzero(np.isfinite(chunk))
+        best_lo = start + finite[np.argmin(chunk[finite])]
+        best_hi = start + finite[np.argmax(chunk[finite])]
+        assert best_lo in kept and best_hi in kept
+    assert 12_345 in kept  # the gap stays a gap
+    short = np.arange(10.0)
+    assert np.array_equal(envelope(short), np.arange(10))
+
+
+def test_saturation_shading_covers_the_logged_saturated_runs(figures) -> None:
+    figs, expected = figures
+    (ax,) = figs["command"].figure.axes
+    for e in expected:
+        spans, start = [], None
+        t = e.values["plant_time_s"]
+        for i, r in enumerate(e.cycles):
+            if r.get("saturated") and start is None:
+                start = i
+            if not r.get("saturated") and start is not None:
+                spans.append((t[start], t[i]))
+                start = None
+        if start is not None:
+            spans.append((t[start], t[-1]))
+        shaded = [c for c in ax.collections if c.get_gid() == f"{e.label}|saturated"]
+        if not spans:
+            assert shaded == []
+            continue
+        (coll,) = shaded
+        boxes = [(p.vertices[:, 0].min(), p.vertices[:, 0].max()) for p in coll.get_paths()]
+        assert boxes == spans
