@@ -212,6 +212,15 @@ def _read_plant(path: Path) -> _Collector:
     return c
 
 
+def time_base(metadata: dict[str, dict[str, str]]) -> str:
+    """The file's stated time base ("simulated" or "wall"), from whichever metadata record
+    carries a ``time_base`` key; "" for a log that states none (older files)."""
+    for record in metadata.values():
+        if record.get("time_base"):
+            return str(record["time_base"])
+    return ""
+
+
 def plant_log_beside(path: Path) -> Path | None:
     """``FILE.plant.mcap`` beside ``FILE.mcap``, when it exists."""
     cand = path.with_name(path.name.removesuffix(".mcap") + PLANT_SUFFIX)
@@ -259,7 +268,7 @@ def _assemble(path: Path, reader, c: _Collector, plant_log) -> RunData:
             (float(t[i]), f"{a} -> {b}")
             for (_, a), (i, b) in zip(c.states, c.states[1:], strict=False)
         ]
-    run.time_base = reader.metadata().get("hil", {}).get("time_base", "")
+    run.time_base = time_base(reader.metadata())
     source = Path(plant_log) if plant_log else (None if c.plant_seq else plant_log_beside(path))
     if source is not None:
         c = _read_plant(source)
