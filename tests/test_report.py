@@ -325,3 +325,34 @@ def test_saturation_shading_covers_the_logged_saturated_runs(figures) -> None:
         (coll,) = shaded
         boxes = [(p.vertices[:, 0].min(), p.vertices[:, 0].max()) for p in coll.get_paths()]
         assert boxes == spans
+
+
+def _split(log: Path, tmp: Path, state_name: str) -> tuple[Path, Path]:
+    """The log without /plant/state, and a separate state log (as `hil emulate` writes)."""
+    from hil import mcapio
+    from hil.config import LoggingConfig
+
+    cfg = LoggingConfig(queue_size=65536, flush_interval_s=0.1)
+    main, state = tmp / "run.mcap", tmp / state_name
+    with (
+        mcapio.open_sink(main, cfg, writer="inline") as a,
+        mcapio.open_sink(state, cfg, writer="inline") as b,
+    ):
+        for m in LogReader(log).messages():
+            (b if m.topic == "/plant/state" else a).put(m.topic, m.record(), m.log_time_ns)
+    return main, state
+
+
+@pytest.mark.parametrize("how", ["--plant", "beside"])
+def test_true_speed_from_a_separate_state_log(lockstep, tmp_path: Path, how) -> None:
+    log, sim = lockstep
+    name = "emulator.mcap" if how == "--plant" else "run.plant.mcap"
+    main, state = _split(log, tmp_path, name)
+    extra = ["--plant", str(state)] if how == "--plant" else []
+    alone = json.loads(_hil("report", str(main), "--out", str(tmp_path / "o"), "--json").stdout)
+    if how == "--plant":
+        assert "steps_true_speed" not in alone["runs"][0]  # not in the file, not beside it
+    r = _hil("report", str(main), *extra, "--out", str(tmp_path / "o"), "--json")
+    (run,) = json.loads(r.stdout)["runs"]
+    assert run["steps"] == sim["steps"]
+    assert run["steps_true_speed"] == sim["steps_true_speed"]
