@@ -29,7 +29,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "ma_hori_stable.yaml"
 DURATION_S = 600
 TARGET_S = 20.0
-REPORT_TOPICS = ["/hil/cycle", "/plant/state", "/hil/config", "/hil/events"]
 ROUNDS = int(os.environ.get("HIL_BENCH_ROUNDS", "3"))
 
 
@@ -52,8 +51,9 @@ def cached_log() -> Path:
 
 def main() -> None:
     from hil.mcapio.reader import LogReader
-    from hil.report.data import load_run
-    from hil.report.fastread import FastLogReader
+    from hil.replay import fastread
+    from hil.replay.window import open_run
+    from hil.report.data import REPORT_TOPICS, load_run
     from hil.report.figures import build_figures
     from hil.report.html import render_page
 
@@ -77,7 +77,7 @@ def main() -> None:
         "hil report (subprocess)", cli, "LogReader: read every message", read_all, rounds=ROUNDS
     )
     f0 = time.perf_counter()
-    for _ in FastLogReader(log).messages(REPORT_TOPICS):
+    for _ in fastread.messages(open_run(log), REPORT_TOPICS):
         pass
     f1 = time.perf_counter()
     t0 = time.perf_counter()
@@ -92,7 +92,7 @@ def main() -> None:
     whole.extra = {
         "log": f"{log.name}: {log.stat().st_size / 1e6:.1f} MB, {run.seq.size} cycles",
         "phases (one pass, s)": f"load_run {t1 - t0:.2f} (of which reading the report's "
-        f"topics {f1 - f0:.2f}), figures {t2 - t1:.2f}, page {t3 - t2:.2f}",
+        f"topics, hil/replay/fastread.py, {f1 - f0:.2f}), figures {t2 - t1:.2f}, page {t3 - t2:.2f}",
         "hil report CPU time (user + sys, s)": f"median {sorted(cpu)[len(cpu) // 2]:.1f}",
         "load average at the end": " ".join(f"{x:.1f}" for x in os.getloadavg()),
         "target": f"<= {TARGET_S:g} s: {'met' if median_s <= TARGET_S else 'NOT met'} "

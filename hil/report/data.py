@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from hil.mcapio.topics import CONFIG, CYCLE, EVENTS, PLANT_STATE
-from hil.replay.window import Window
-from hil.report.fastread import decode, open_run_fast
+from hil.replay import fastread
+from hil.replay.window import Window, open_run
 
 #: /hil/cycle fields read as floats (bools as 0/1); a missing key is NaN
 CYCLE_FIELDS = (
@@ -34,6 +34,8 @@ CYCLE_FIELDS = (
     "lateness_us",
     "cycle_us",
 )
+#: the topics the report reads
+REPORT_TOPICS = (CYCLE, PLANT_STATE, CONFIG, EVENTS)
 #: /plant/state fields merged by seq
 PLANT_FIELDS = ("motor_speed_rad_s", "load_speed_rad_s")
 #: SYNC carries seq mod 2^16 (drivers/rig.dbc): an emulator's state records wrap there
@@ -207,8 +209,8 @@ def _steps(configs: list[dict]) -> list[tuple[float, float]]:
 def _read_plant(path: Path) -> _Collector:
     """A separate state log, whole: merging by seq keeps only the cycles read."""
     c = _Collector()
-    for m in open_run_fast(path).messages([PLANT_STATE]):
-        c.plant(decode(m.data))
+    for _, _, data in fastread.messages(open_run(path), [PLANT_STATE]):
+        c.plant(fastread.decode(data))
     return c
 
 
@@ -233,13 +235,15 @@ def load_run(
     """Read ``path`` (a rotated set as one run) inside ``window`` into a :class:`RunData`."""
     path = Path(path)
     window = window or Window()
-    reader = open_run_fast(path)
+    reader = open_run(path)
+    lo, hi = (None, None) if window.is_all else window.resolve(reader)
+    topics = [t for t in REPORT_TOPICS if window.topics is None or t in window.topics]
     c = _Collector()
-    for m in window.messages(reader, [CYCLE, PLANT_STATE, CONFIG, EVENTS]):
-        c.add(m.topic, m.log_time_ns, decode(m.data))
-    if window.topics is not None and CONFIG not in window.topics:  # limits and steps still
-        for m in Window().messages(reader, [CONFIG]):
-            c.configs.append(decode(m.data))
+    for topic, t_ns, data in fastread.messages(reader, topics):
+        if (lo is None or t_ns >= lo) and (hi is None or t_ns <= hi):  # as Window.messages
+            c.add(topic, t_ns, fastread.decode(data))
+    if CONFIG not in topics:  # the limits and the steps still
+        c.configs = [fastread.decode(d) for _, _, d in fastread.messages(reader, [CONFIG])]
     return _assemble(path, reader, c, plant_log)
 
 
