@@ -356,3 +356,18 @@ def test_true_speed_from_a_separate_state_log(lockstep, tmp_path: Path, how) -> 
     (run,) = json.loads(r.stdout)["runs"]
     assert run["steps"] == sim["steps"]
     assert run["steps_true_speed"] == sim["steps_true_speed"]
+
+
+def test_window_selects_the_cycles_by_time_and_by_seq(lockstep, tmp_path: Path) -> None:
+    log, _ = lockstep
+    cycles = list(LogReader(log).messages(["/hil/cycle"]))
+    t0 = next(iter(LogReader(log).messages())).log_time_ns
+    lo, hi = t0 + 1_000_000_000, t0 + 1_500_000_000
+    inside = [m for m in cycles if lo <= m.log_time_ns <= hi]
+    r = _hil("report", str(log), "--start", "1.0", "--end", "1.5", "--out", str(tmp_path), "--json")
+    (run,) = json.loads(r.stdout)["runs"]
+    assert run["cycles"] == len(inside) > 0
+    assert [m["t0_s"] for m in run["steps"]] == [1.0]  # the step at 1 s only
+    r = _hil("report", str(log), "--start", "seq:100", "--end", "seq:199", "--out", str(tmp_path),
+             "--json")  # fmt: skip
+    assert json.loads(r.stdout)["runs"][0]["cycles"] == 100

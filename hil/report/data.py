@@ -120,8 +120,6 @@ class _Collector:
             self._cycle(log_time_ns, rec)
         elif topic == PLANT_STATE:
             self.plant(rec)
-        elif topic == CONFIG:
-            self.configs.append(rec)
         elif topic == EVENTS:
             self.events.append((log_time_ns, int(rec.get("level", 0)), str(rec.get("message"))))
 
@@ -239,11 +237,11 @@ def load_run(
     lo, hi = (None, None) if window.is_all else window.resolve(reader)
     topics = [t for t in REPORT_TOPICS if window.topics is None or t in window.topics]
     c = _Collector()
-    for topic, t_ns, data in fastread.messages(reader, topics):
-        if (lo is None or t_ns >= lo) and (hi is None or t_ns <= hi):  # as Window.messages
+    for topic, t_ns, data in fastread.messages(reader, [*topics, CONFIG]):
+        if topic == CONFIG:  # every revision, inside the window or before it: they apply by seq
+            c.configs.append(fastread.decode(data))
+        elif (lo is None or t_ns >= lo) and (hi is None or t_ns <= hi):  # as Window.messages
             c.add(topic, t_ns, fastread.decode(data))
-    if CONFIG not in topics:  # the limits and the steps still
-        c.configs = [fastread.decode(d) for _, _, d in fastread.messages(reader, [CONFIG])]
     return _assemble(path, reader, c, plant_log)
 
 
