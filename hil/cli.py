@@ -30,7 +30,7 @@ SUBCOMMANDS: dict[str, str] = {
     "config": "validate a config; list or copy the shipped ones; print the reference or JSON Schema",
     "ctl": "talk to a running daemon over its control socket",
     "dbc": "write the rig DBC for another node id or id base",
-    "log": "MCAP log tools: info, recover",
+    "log": "MCAP log tools: info, recover, export (CSV)",
     "identify": "identify the plant: step/chirp/PRBS excitation, first-order and resonance fits",
     "commission": "commissioning checks: sign, counts/rev, encoder noise, the rig's watchdog",
 }
