@@ -1,5 +1,7 @@
-"""`hil replay` on a `hil run` log made on vcan0: --check passes bit for bit, and the
-what-if runs the same setpoints against another controller.
+"""`hil replay` on a `hil run` log made on vcan0, all three modes: --check passes bit for
+bit, the what-if runs the same setpoints against another controller, and --bus puts the
+daemon's own frames (SYNC, DAEMON_HEARTBEAT; no COMMAND) back on vcan0, where a raw
+socketcan bus receives exactly the logged ones, in order, with their bytes.
 
 The run is `hil run --lockstep` against `hil emulate --lockstep` (fixtures of
 tests/vcan/test_daemon_vcan.py): 300 cycles running, then the stop ramp and mode 0, all
@@ -14,12 +16,15 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
+import can
 import pytest
 
 from drivers.protocol import HEARTBEAT
 from hil.mcapio import LogReader
+from tests.test_replay_bus import COMMAND, DAEMON_HB, SYNC  # ids from the DBC text
 from tests.vcan.test_daemon_vcan import (
     ROOT,
     Watcher,
@@ -62,6 +67,7 @@ def test_replay_check_and_whatif_on_a_hil_run_log(vcan_channel, tmp_path) -> Non
     assert rc == 0, (out, err)
     d = json.loads(out)
     assert d["ok"] and d["compared"] == len(cycles), d
+    print(f"hil replay --check: {json.dumps(d)}")
     rc, out, err = _hil(
         "replay",
         str(log),
@@ -75,3 +81,41 @@ def test_replay_check_and_whatif_on_a_hil_run_log(vcan_channel, tmp_path) -> Non
     w = json.loads(out)
     assert w["whatif_log_complete"] and w["whatif"]["steps"], w
     assert w["logged"]["steps"] == s["steps"]  # what hil run printed for its own run
+    print(f"hil replay --controller ma_hori_paper.yaml: {json.dumps(w)}")
+
+    _bus_replay(log, vcan_channel)
+
+
+def _bus_replay(log: Path, channel: str) -> None:
+    """--bus with the default selection, received on vcan0 by a raw socketcan bus."""
+    logged = [
+        (r["arbitration_id"], r["data"])
+        for r in LogReader(log).records("/can/tx")
+        if r["arbitration_id"] in (SYNC, DAEMON_HB)
+    ]
+    # read while the replay runs: a socket left unread holds only ~280 frames (rmem_default)
+    rx = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False)
+    got: list[tuple[int, list[int]]] = []
+    done = threading.Event()
+
+    def receive() -> None:  # until the replay is done and the bus has been quiet 0.5 s
+        while True:
+            m = rx.recv(timeout=0.5)
+            if m is not None:
+                got.append((m.arbitration_id, list(m.data)))
+            elif done.is_set():
+                return
+
+    reader = threading.Thread(target=receive, daemon=True)
+    reader.start()
+    try:
+        rc, out, err = _hil("replay", str(log), "--bus", f"socketcan:{channel}", "--json", "-q")
+    finally:
+        done.set()
+        reader.join(timeout=10)
+        rx.shutdown()
+    assert rc == 0, (out, err)
+    d = json.loads(out)
+    print(f"hil replay --bus on {channel}: {json.dumps(d)}")
+    assert got == logged and logged, (len(got), len(logged))
+    assert COMMAND not in {i for i, _ in got}
