@@ -96,6 +96,7 @@ def _state_sink(args: argparse.Namespace, cfg, settings):
     if args.no_state_log or not cfg.logging.enabled:
         return None, None
     from hil.mcapio import open_sink
+    from hil.mcapio.meta import time_base
 
     sink = open_sink(
         args.state_log,
@@ -106,6 +107,7 @@ def _state_sink(args: argparse.Namespace, cfg, settings):
             "config": args.config,
             "plant_clock": settings.plant_clock,
             "cycle_mode": settings.cycle_mode,
+            "time_base": time_base(settings.plant_clock == "lockstep"),
         },
     )
     lockstep = settings.plant_clock == "lockstep"

@@ -1,6 +1,7 @@
-"""schemas.encode's fast path (orjson) against a reference written here: NaN/inf as null
-named in ``nonfinite``, None as null, for any mix of top-level and nested values, and
-whatever the guess of None keys the previous records left."""
+"""schemas.encode's fast path (orjson) against a reference written here: a top-level None
+omitted, a NaN/inf omitted from an object (``null`` in a list) and named in ``nonfinite``, a
+nested None as null, for any mix of top-level and nested values, and whatever the guess of
+None keys the previous records left."""
 
 from __future__ import annotations
 
@@ -33,17 +34,22 @@ def reference(record: dict) -> dict:
     """What a reader must get back: non-finite floats as None, their paths in nonfinite."""
     found: dict[str, str] = {}
 
+    omit = object()
+
     def walk(v, path: str):
         if isinstance(v, float) and not math.isfinite(v):
             found[path] = "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-            return None
+            return omit
         if isinstance(v, dict):
-            return {k: walk(x, f"{path}.{k}" if path else k) for k, x in v.items()}
+            pairs = ((k, walk(x, f"{path}.{k}" if path else k)) for k, x in v.items())
+            return {k: x for k, x in pairs if x is not omit}
         if isinstance(v, list):
-            return [walk(x, f"{path}[{i}]") for i, x in enumerate(v)]
+            return [
+                None if x is omit else x for x in (walk(x, f"{path}[{i}]") for i, x in enumerate(v))
+            ]
         return v
 
-    out = walk(record, "")
+    out = walk({k: v for k, v in record.items() if v is not None}, "")
     if found:
         out["nonfinite"] = {**out.get("nonfinite", {}), **found}
     return out
@@ -60,7 +66,7 @@ def test_encode_equals_the_reference_in_any_order(records: list[dict]) -> None:
 
 def test_the_guess_never_hides_a_nan() -> None:
     tx = {"channel": None, "timestamp_s": 1.5}
-    assert json.loads(schemas.encode(tx)) == tx  # the guess is now ("channel",)
+    assert json.loads(schemas.encode(tx)) == {"timestamp_s": 1.5}  # the guess: ("channel",)
     for rec, flags in (
         ({"channel": None, "timestamp_s": math.nan}, {"timestamp_s": "nan"}),
         ({"channel": math.inf, "b": None}, {"channel": "inf"}),
@@ -73,7 +79,4 @@ def test_the_guess_never_hides_a_nan() -> None:
 def test_numpy_values_take_the_fast_path_exactly() -> None:
     rec = {"w": np.float64(0.1), "n": np.int64(-3), "v": np.arange(3), "ok": np.bool_(True)}
     assert json.loads(schemas.encode(rec)) == {"w": 0.1, "n": -3, "v": [0, 1, 2], "ok": True}
-    assert json.loads(schemas.encode({"w": np.float64("nan")})) == {
-        "w": None,
-        "nonfinite": {"w": "nan"},
-    }
+    assert json.loads(schemas.encode({"w": np.float64("nan")})) == {"nonfinite": {"w": "nan"}}

@@ -29,6 +29,10 @@ def items(n: int) -> list[tuple[str, dict, int | None]]:
     ]
 
 
+def _no_nones(record: dict) -> dict:
+    return {k: v for k, v in record.items() if v is not None}
+
+
 def raw_messages(path: Path) -> list[tuple[str, int, dict]]:
     """(topic, log_time, decoded JSON) in file order, through the mcap package's reader."""
     with open(path, "rb") as f:
@@ -47,7 +51,8 @@ def test_put_many_writes_every_record_in_order(tmp_path: Path, writer: str) -> N
     res = sink.close()
     assert res.complete and res.dropped == 0 and res.records_written == 800
     got = raw_messages(sink.path)
-    want = [(tp, r) for n in range(200) for tp, r, _t in items(n)]
+    # a None is written as an omitted field (hil.mcapio.schemas)
+    want = [(tp, _no_nones(r)) for n in range(200) for tp, r, _t in items(n)]
     assert [(tp, r) for tp, _t, r in got] == want
     times = [t for _tp, t, _r in got]
     for k in range(200):  # given times kept; None: one "now" for the call, in epoch ns
@@ -61,7 +66,8 @@ def test_put_many_nan_gets_the_flag_like_put(tmp_path: Path) -> None:
     with mcapio.open_sink(tmp_path, FAST) as sink:
         assert sink.put_many([(CYCLE, rec, 5)])
     ((_tp, _t, written),) = raw_messages(sink.path)
-    assert written["speed_rad_s"] is None and written["channel"] is None
+    assert "speed_rad_s" not in written and "channel" not in written
+    assert written["x"] == [None]  # a list keeps its positions
     assert written["nonfinite"] == {"speed_rad_s": "nan", "x[0]": "inf"}
 
 

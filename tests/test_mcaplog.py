@@ -166,14 +166,14 @@ def test_round_trip_through_the_mcap_reader(tmp_path: Path, writer: str) -> None
     assert json.loads(names["hil.log_close"]["dropped"]) == 0
 
 
-def test_nan_is_written_as_null_plus_a_flag_and_round_trips(tmp_path: Path) -> None:
+def test_nan_is_omitted_with_a_flag_and_round_trips(tmp_path: Path) -> None:
     rec = {"seq": 1, "speed_rad_s": math.nan, "x": [1.0, -math.inf], "nested": {"a": math.inf}}
     with mcapio.open_sink(tmp_path / "nan.mcap", FAST, writer="inline") as sink:
         sink.put("/hil/cycle", rec)
     _, raw, _ = read_raw(sink.path)
     (written,) = raw["/hil/cycle"]
-    assert written["speed_rad_s"] is None and written["x"] == [1.0, None]
-    assert written["nested"] == {"a": None}
+    assert "speed_rad_s" not in written and written["x"] == [1.0, None]  # a list keeps places
+    assert written["nested"] == {}
     assert written["nonfinite"] == {"speed_rad_s": "nan", "x[1]": "-inf", "nested.a": "inf"}
     (back,) = mcapio.read_records(sink.path, "/hil/cycle")
     assert math.isnan(back["speed_rad_s"]) and back["x"][1] == -math.inf

@@ -226,9 +226,12 @@ def emit_summary(s: dict, command: str, *, as_json: bool) -> None:
         print_summary(s, command)
 
 
-def open_log(args, cfg, duration: float, role: str, *, live: dict | None = None):
+def open_log(
+    args, cfg, duration: float, role: str, *, live: dict | None = None, time_base: str = "wall"
+):
     """The run's sink (ConfigError for a full disk or a bad path) before any bus is opened;
-    ``live``: its writer also serves the live view (hil.mcapio.live.live_options)."""
+    ``live``: its writer also serves the live view (hil.mcapio.live.live_options);
+    ``time_base`` (hil.mcapio.meta: "simulated" or "wall") goes in its metadata."""
     from hil.mcapio import NullSink, open_sink
 
     if args.no_log or not cfg.logging.enabled:
@@ -239,7 +242,12 @@ def open_log(args, cfg, duration: float, role: str, *, live: dict | None = None)
         run_name=cfg.name,
         duration_s=duration,
         period_s=cfg.timing.period_s,
-        metadata={"role": role, "config": str(args.config), "argv": " ".join(sys.argv)},
+        metadata={
+            "role": role,
+            "config": str(args.config),
+            "argv": " ".join(sys.argv),
+            "time_base": time_base,
+        },
         live=live,
     )
 

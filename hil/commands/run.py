@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.bus import BusOpenError, bitrate_in_effect, open_bus_from
     from drivers.protocol import Protocol
     from hil.daemon.busload import checked_bus_load, checked_requested_bitrate
+    from hil.mcapio.meta import time_base
 
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
@@ -99,7 +100,14 @@ def run(args: argparse.Namespace) -> int:
     try:  # the plan at the bitrate in effect, one daemon per rig (bus and node), then the log
         checked_bus_load(cfg, proto, bitrate)
         lock = RigLock(_lock_key(raw_bus, cfg)).acquire()
-        sink = open_log(args, cfg, min(duration, 3600.0), "hil run", live=live)
+        sink = open_log(
+            args,
+            cfg,
+            min(duration, 3600.0),
+            "hil run",
+            live=live,
+            time_base=time_base(args.lockstep),
+        )
     except BaseException:
         raw_bus.shutdown()
         raise
@@ -173,7 +181,9 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
     from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
     from hil.mcapio import CONFIG, config_record
 
-    sink.put(CONFIG, config_record(cfg, source=str(args.config)), 0 if args.lockstep else None)
+    sink.put(
+        CONFIG, config_record(cfg, seq=0, source=str(args.config)), 0 if args.lockstep else None
+    )
     profile = _rig_profile(cfg)
     bus = RigBus(
         raw_bus,

@@ -62,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.daemon.busload import checked_bus_load
     from hil.daemon.inprocess_rig import check_sim_config, run_sim
     from hil.mcapio import CONFIG, config_record
+    from hil.mcapio.meta import time_base
 
     wall0 = time.perf_counter()
     cfg = load_config(args.config)
@@ -81,13 +82,20 @@ def run(args: argparse.Namespace) -> int:
             "viewer could follow",
         )
     live = live_options(args, cfg)
-    sink = open_log(args, cfg, min(duration, 3600.0), "hil sim", live=live)
+    sink = open_log(
+        args,
+        cfg,
+        min(duration, 3600.0),
+        "hil sim",
+        live=live,
+        time_base=time_base(not args.wall_clock),
+    )
     if live and not (args.quiet or args.json):
         print(f"hil sim: {announcement(live)}", file=sys.stderr)
     progress = Progress(f"hil sim {Path(args.config).name}", args.quiet or args.json)
     log = None
     try:
-        sink.put(CONFIG, config_record(cfg, source=str(args.config)), 0)
+        sink.put(CONFIG, config_record(cfg, seq=0, source=str(args.config)), 0)
         with Stopper() as stop:
             sim = run_sim(
                 cfg,

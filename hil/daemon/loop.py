@@ -175,17 +175,20 @@ class ControlLoop:
     # ---- logging ------------------------------------------------------------------------
 
     def event(self, level: str, message: str) -> None:
+        """A /hil/events record, stamped in the file's one time base (simulated in lockstep)."""
         self.result.events.append((level, message))  # a bounded deque: the last ones
-        t = time.time_ns()
+        t = self._log_time if self.lockstep else time.time_ns()
         rec = schemas.event(level, message, name="hil.loop", time_ns=t)
-        self._put(EVENTS, rec, self._log_time if self.lockstep else t)
+        self._put(EVENTS, rec, t)
 
     def _log_frame(self, msg: can.Message, direction: str) -> None:
-        if direction == "tx":
+        """A frame for this cycle's batch; in lockstep its timestamp is the simulated time."""
+        if direction == "tx" and not self.lockstep:
             msg.timestamp = msg.timestamp or time.time()
-        self._batch.append(
-            (CAN_TX if direction == "tx" else CAN_RX, frame_record(msg, direction), self._log_time)
-        )
+        rec = frame_record(msg, direction)
+        if self.lockstep:
+            rec["timestamp_s"] = self._log_time * 1e-9
+        self._batch.append((CAN_TX if direction == "tx" else CAN_RX, rec, self._log_time))
 
     def _put_each(self, items) -> None:
         """A sink with ``put`` only (a test's list): the batch one record at a time."""

@@ -57,7 +57,16 @@ _WHERE = {
         "reader",
     ),
     **dict.fromkeys(
-        ("TOPIC_SCHEMAS", "decode", "encode", "event", "schema_for", "validate"), "schemas"
+        (
+            "TOPIC_SCHEMAS",
+            "config_from_log",
+            "decode",
+            "encode",
+            "event",
+            "schema_for",
+            "validate",
+        ),
+        "schemas",
     ),
     **dict.fromkeys(
         (
@@ -90,14 +99,26 @@ def __getattr__(name: str) -> Any:
 
 
 def config_record(
-    config: Any, revision: int = 0, *, changed: list[str] | None = None, source: str = ""
+    config: Any,
+    revision: int = 0,
+    *,
+    seq: int | None = None,
+    changed: list[str] | None = None,
+    source: str = "",
 ) -> dict:
-    """A /hil/config record: the fully resolved config (an ExperimentConfig or a plain dict)."""
+    """A /hil/config record: the fully resolved config (an ExperimentConfig or a plain dict)
+    in its logged form (:func:`hil.mcapio.schemas.config_to_log`: a None is an omitted key;
+    ``schemas.config_from_log`` gives back what ``hil.config`` loads), applying from cycle
+    ``seq`` (0 for the revision a run starts with)."""
+    from hil.mcapio.schemas import config_to_log
+
     if not isinstance(config, dict):
         from hil.config import config_to_dict
 
         config = config_to_dict(config)
-    rec: dict[str, Any] = {"revision": int(revision), "config": config}
+    rec: dict[str, Any] = {"revision": int(revision), "config": config_to_log(config)}
+    if seq is not None:
+        rec["seq"] = int(seq)
     if changed:
         rec["changed"] = list(changed)
     if source:

@@ -52,7 +52,9 @@ class McapFile:
         self.on_flush: Callable[[], None] | None = None
         self.counts: dict[str, int] = {}
         self.finished = False
-        for name, data in (metadata or {}).items():
+        from hil.mcapio.meta import with_log_record
+
+        for name, data in with_log_record(metadata).items():  # hil.log first
             self.add_metadata(name, data)
         self._writer.flush()  # header and metadata on disk at once: the file is "open" to others
 

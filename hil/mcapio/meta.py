@@ -87,3 +87,51 @@ def run_metadata() -> dict[str, str]:
         "argv": " ".join(sys.argv),
         "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
+
+
+# --- the log's own record: what its messages mean -------------------------------------------
+
+#: the metadata record naming the file's schema version and time base
+LOG_RECORD = "hil.log"
+#: log times (and frame/event timestamps) are simulated ns from 0: a lockstep run
+SIMULATED = "simulated"
+#: log times are the wall clock (epoch ns), frame and event timestamps too
+WALL = "wall"
+TIME_BASES = (SIMULATED, WALL)
+
+
+def time_base(lockstep: bool) -> str:
+    """The time base of a run: simulated for a lockstep clock, the wall clock otherwise."""
+    return SIMULATED if lockstep else WALL
+
+
+def log_record(metadata: dict[str, dict[str, str]]) -> dict[str, str]:
+    """The ``hil.log`` record of a file whose other records are ``metadata``: the schema
+    version, and the time base its producer put in its ``run`` record (``time_base``; a
+    producer that says none, such as python-can's logger, writes the wall clock)."""
+    from hil.mcapio.schemas import LOG_SCHEMA_VERSION
+
+    base = metadata.get("run", {}).get("time_base", WALL)
+    if base not in TIME_BASES:
+        raise ValueError(f"run metadata time_base = {base!r}: must be one of {TIME_BASES}")
+    return {"schema_version": LOG_SCHEMA_VERSION, "time_base": base}
+
+
+def with_log_record(metadata: dict[str, dict[str, str]] | None) -> dict[str, dict[str, str]]:
+    """``metadata`` with its ``hil.log`` record first (kept when the caller gave one)."""
+    metadata = dict(metadata or {})
+    return {LOG_RECORD: metadata.pop(LOG_RECORD, None) or log_record(metadata), **metadata}
+
+
+def log_info(metadata: dict[str, dict[str, str]]) -> tuple[str, str]:
+    """(schema_version, time_base) of a file from its metadata (``LogReader.metadata()``).
+
+    A file before ``hil.log`` (schema version "1": ``null`` for missing values) has its log
+    times simulated when it came from ``hil sim`` or a lockstep emulator, else wall clock
+    (its frame and event timestamps were the wall clock in every case)."""
+    rec = metadata.get(LOG_RECORD)
+    if rec:
+        return rec.get("schema_version", "1"), rec.get("time_base", WALL)
+    run = metadata.get("run", {})
+    lockstep = run.get("role") == "hil sim" or run.get("plant_clock") == "lockstep"
+    return "1", time_base(lockstep)

@@ -1,14 +1,22 @@
 """The log's topics and their JSON Schemas (Foxglove reads JSON messages with JSON Schema).
 
-Every record is a JSON object. Non-finite floats are not valid JSON, so they are written as
-``null`` and named in a ``nonfinite`` object (``{"speed_rad_s": "nan"}``, nested keys joined
-with ``.``, list items as ``[i]``); :func:`decode` puts them back. Unknown extra fields are
-allowed on every topic (``additionalProperties`` is never false), so a newer producer's
-record still validates and reads.
+Every record is a JSON object, and every schema is one Foxglove's JSON-schema parser
+(``parseJsonSchema`` of @foxglove/studio-base, tests/test_foxglove.py runs it) accepts, so
+every numeric field can be plotted: plain types only (never a type array such as
+``["number", "null"]``), ``properties`` on every object, a ``type`` on every enum, every field
+of every record declared. A missing value is an omitted field, never ``null``: the encoder
+drops top-level None values, and a NaN/inf (not valid JSON) is omitted and named in a
+``nonfinite`` object (``{"speed_rad_s": "nan"}``, nested keys joined with ``.``, list items as
+``[i]``, where it is written as ``null`` since a list keeps its positions); :func:`decode`
+puts them back. Unknown extra fields are allowed on every topic (``additionalProperties`` is
+never false), so a newer producer's record still validates and reads. The rules, the file's
+metadata (``hil.log``: ``schema_version`` :data:`LOG_SCHEMA_VERSION`, ``time_base``) and older
+logs (``null`` for a missing value, read the same) are in docs/logging.md.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from typing import Any
@@ -18,10 +26,15 @@ from hil.mcapio import topics
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 
-NUMBER = {"type": ["number", "null"]}
+#: the ``hil.log`` metadata ``schema_version`` of files written with these schemas ("1": the
+#: files before it, with ``null`` for missing values and no ``hil.log`` record)
+LOG_SCHEMA_VERSION = "2"
+
+NUMBER = {"type": "number"}
 INTEGER = {"type": "integer"}
 BOOLEAN = {"type": "boolean"}
 STRING = {"type": "string"}
+NONFINITE_NAME = {"type": "string", "enum": ["nan", "inf", "-inf"]}
 
 
 def _num(doc: str) -> dict:
@@ -36,26 +49,39 @@ def _bool(doc: str) -> dict:
     return {**BOOLEAN, "description": doc}
 
 
-NONFINITE = {
-    "type": "object",
-    "description": "fields written as null because they were NaN or +-inf: path -> 'nan'|'inf'|'-inf'",
-    "additionalProperties": {"enum": ["nan", "inf", "-inf"]},
-}
+def _str(doc: str) -> dict:
+    return {**STRING, "description": doc}
 
-#: The per-cycle record (docs/design.md, "One control cycle"). Times are CLOCK_MONOTONIC ns.
-CYCLE = {
-    "title": "hil.Cycle",
-    "description": "one control cycle of the daemon",
-    "type": "object",
-    "properties": {
+
+def nonfinite_schema(properties: dict[str, dict]) -> dict:
+    """The ``nonfinite`` object of a record: one declared string per number field (so a
+    viewer shows ``nonfinite.speed_rad_s``), nested paths as further members."""
+    numbers = {k: NONFINITE_NAME for k, v in properties.items() if v.get("type") == "number"}
+    return {
+        "type": "object",
+        "description": "fields omitted because they were NaN or +-inf: path -> 'nan'|'inf'|'-inf'",
+        "properties": numbers,
+        "additionalProperties": NONFINITE_NAME,
+    }
+
+
+def record_schema(title: str, doc: str, properties: dict[str, dict], **extra: Any) -> dict:
+    """A topic's object schema; its ``nonfinite`` object names its number fields."""
+    props = {**properties, "nonfinite": nonfinite_schema(properties)}
+    return {"title": title, "description": doc, "type": "object", "properties": props, **extra}
+
+
+#: The per-cycle record (docs/design.md, "One control cycle"). Times are CLOCK_MONOTONIC ns
+#: (simulated ns in a lockstep run).
+CYCLE = record_schema(
+    "hil.Cycle",
+    "one control cycle of the daemon",
+    {
         "seq": _int("deadline index n (SYNC carries seq mod 2^16)", minimum=0),
         "t_deadline_ns": _int("absolute deadline of the cycle, CLOCK_MONOTONIC ns"),
         "t_wake_ns": _int("when the loop woke, CLOCK_MONOTONIC ns"),
         "t_sync_ns": _int("SYNC(n) sent, CLOCK_MONOTONIC ns"),
-        "t_encoder_ns": {
-            "type": ["integer", "null"],
-            "description": "ENCODER(n) received, CLOCK_MONOTONIC ns; null when missing",
-        },
+        "t_encoder_ns": _int("ENCODER(n) received, CLOCK_MONOTONIC ns; omitted when missing"),
         "t_command_ns": _int("COMMAND(n) sent, CLOCK_MONOTONIC ns"),
         "plant_time_s": _num("lockstep: simulated plant time t_n"),
         "count": _int("raw encoder count as received (wraps)"),
@@ -64,12 +90,14 @@ CYCLE = {
         "encoder_status": _int("ENCODER status bits", minimum=0),
         "position_rad": _num("motor angle from the unwrapped count"),
         "speed_rad_s": _num("measured motor speed"),
+        "reference_rad_s": _num("the setpoint profile's value before the offset"),
         "setpoint_rad_s": _num("speed setpoint (offset included)"),
         "error_rad_s": _num("setpoint - speed"),
         "command_raw": _num("controller output before limits"),
         "command_applied": _num("command sent in COMMAND(n) after saturation and rate limit"),
         "command_mode": _int("COMMAND mode: 0 off, 1 torque Nm, 2 voltage", minimum=0),
         "saturated": _bool("the command hit a limit"),
+        "drive_saturated": _bool("the rig reported its drive at its limit"),
         "rate_limited": _bool("the rate limit acted"),
         "anti_windup_active": _bool("anti-windup changed the integral state this cycle"),
         "integrator_state": _num("the controller's integral state after anti-windup"),
@@ -80,20 +108,19 @@ CYCLE = {
         "missed_in_a_row": _int("consecutive missing/late ENCODER frames", minimum=0),
         "skipped_cycles": _int("deadlines skipped before this cycle (overrun)", minimum=0),
         "flags": _int("COMMAND flag bits sent", minimum=0),
-        "state": STRING,
-        "nonfinite": NONFINITE,
+        "state": _str("supervisor state after the cycle"),
     },
-    "required": ["seq"],
-}
+    required=["seq"],
+)
 
 #: One CAN frame, enough to put it back on a bus.
-CAN_FRAME = {
-    "title": "hil.CanFrame",
-    "description": "one CAN frame as python-can saw it",
-    "type": "object",
-    "properties": {
+CAN_FRAME = record_schema(
+    "hil.CanFrame",
+    "one CAN frame as python-can saw it",
+    {
         "timestamp_s": _num(
-            "python-can Message.timestamp: socketcan gives the kernel receive time, CLOCK_REALTIME s"
+            "python-can Message.timestamp, s: in a lockstep run simulated time (the cycle's "
+            "deadline), otherwise the kernel receive time (socketcan) or the send time"
         ),
         "arbitration_id": _int("CAN id", minimum=0, maximum=0x1FFFFFFF),
         "is_extended_id": _bool("29-bit id"),
@@ -108,12 +135,15 @@ CAN_FRAME = {
             "items": {"type": "integer", "minimum": 0, "maximum": 255},
             "description": "payload bytes",
         },
-        "direction": {"enum": ["rx", "tx"], "description": "received or sent by this process"},
-        "channel": {"type": ["string", "integer", "null"], "description": "python-can channel"},
-        "nonfinite": NONFINITE,
+        "direction": {
+            "type": "string",
+            "enum": ["rx", "tx"],
+            "description": "received or sent by this process",
+        },
+        "channel": _str("python-can channel the frame came from; omitted when unknown"),
     },
-    "required": ["arbitration_id", "is_extended_id", "dlc", "data", "direction"],
-}
+    required=["arbitration_id", "is_extended_id", "dlc", "data", "direction"],
+)
 
 #: foxglove.Log, as published in foxglove/schemas (jsonschema/Log.json).
 FOXGLOVE_LOG = {
@@ -149,24 +179,10 @@ FOXGLOVE_LOG = {
     },
 }
 
-CONFIG = {
-    "title": "hil.Config",
-    "description": "the fully resolved experiment config; a new message per accepted change",
-    "type": "object",
-    "properties": {
-        "revision": _int("0 at start, +1 per accepted run-time change", minimum=0),
-        "config": {"type": "object", "description": "hil.config.config_to_dict() of the run"},
-        "changed": {"type": "array", "items": STRING, "description": "key paths changed"},
-        "source": STRING,
-    },
-    "required": ["revision", "config"],
-}
-
-STATS = {
-    "title": "hil.Stats",
-    "description": "1 Hz timing statistics of the loop",
-    "type": "object",
-    "properties": {
+STATS = record_schema(
+    "hil.Stats",
+    "1 Hz timing statistics of the loop",
+    {
         "cycles": _int("cycles run so far", minimum=0),
         "window_cycles": _int("cycles in this window", minimum=0),
         "lateness_median_us": _num("median wake lateness in the window"),
@@ -178,41 +194,228 @@ STATS = {
         "overruns": _int("cycles that missed their deadline", minimum=0),
         "skipped_cycles": _int("deadlines skipped in total", minimum=0),
         "encoder_missing": _int("cycles without a timely ENCODER", minimum=0),
+        "stale_encoder": _int("ENCODER frames of an earlier cycle, dropped", minimum=0),
+        "malformed": _int("rig frames that did not decode", minimum=0),
         "log_dropped": _int("records the log sink dropped so far", minimum=0),
         "bus_load": _num("estimated bus load share 0..1"),
-        "nonfinite": NONFINITE,
+        "final": _bool("the last record of the run"),
     },
-}
+)
 
-PLANT_STATE = {
-    "title": "plant.State",
-    "description": "the emulator's true plant state, keyed by seq for merging with /hil/cycle",
-    "type": "object",
-    "properties": {
+#: The emulator's true state: plant_emulator/emulator.py's own fields, then the union of
+#: every rig model's ``Plant.state()`` keys (plant_emulator/models.py; which appear depends
+#: on the model: a bare DC motor has no gear, no backlash). tests/test_foxglove.py checks
+#: the list against every model.
+PLANT_STATE = record_schema(
+    "plant.State",
+    "the emulator's true plant state, keyed by seq for merging with /hil/cycle",
+    {
         "seq": _int("SYNC seq (deadline index) this state belongs to", minimum=0),
-        "plant_time_s": _num("plant time"),
-        "nonfinite": NONFINITE,
+        "tick": _int("SYNCs answered so far", minimum=0),
+        "plant_time_s": _num("plant time at the SYNC"),
+        "count": _int("encoder count sent in ENCODER(seq)"),
+        "input": _num("drive input acting (command units)"),
+        "enabled": _bool("the drive is enabled"),
+        "watchdog_tripped": _bool("the COMMAND watchdog tripped"),
+        "fault": _bool("the rig is in (latched) fault"),
+        "booted": _bool("first ENCODER since boot-up"),
+        "sync_lost": _bool("SYNC stopped for longer than rig.sync_timeout_s"),
+        "drive_saturated": _bool("the drive input is at rig.drive.limit"),
+        "time_s": _num("the plant integrator's time"),
+        "motor_angle_rad": _num("motor angle"),
+        "motor_speed_rad_s": _num("motor speed"),
+        "gear_angle_rad": _num("gear angle (three-inertia)"),
+        "gear_speed_rad_s": _num("gear speed (three-inertia)"),
+        "load_angle_rad": _num("load angle"),
+        "load_speed_rad_s": _num("load speed"),
+        "backlash_deflection_rad": _num("angle across the backlash coupling"),
+        "backlash_contact": _int("backlash region: -1, 0 (in the gap) or 1", minimum=-1, maximum=1),
+        "motor_stuck": _bool("Coulomb friction holds the motor"),
+        "command": _num("the last command received (command units)"),
+        "applied_input": _num("the input the drive applies after lag and limit"),
+        "load_torque_nm": _num("load torque on the last inertia (DC motor: input units)"),
     },
-    "required": ["seq"],
-}
+    required=["seq"],
+)
 
-GENERIC = {"title": "hil.Record", "type": "object", "properties": {"nonfinite": NONFINITE}}
+GENERIC = record_schema("hil.Record", "a record of a topic this module does not know", {})
 
-#: topic -> JSON Schema
-TOPIC_SCHEMAS: dict[str, dict] = {
+
+# --- /hil/config: the config dataclasses' schema, made plain ---------------------------------
+
+#: names of the members of a fixed tuple inside an array (JSON has no tuples, and Foxglove
+#: plots no array of arrays): config key path -> member names
+CONFIG_PAIRS = {"setpoint.steps": ("t_s", "value")}
+
+
+def _merge_properties(into: dict, props: dict, where: str) -> None:
+    """A tagged union's branches as one object: same field, same type; enums joined."""
+    for key, sub in props.items():
+        have = into.get(key)
+        if have is None:
+            into[key] = dict(sub)
+        elif have.get("type") != sub.get("type"):
+            raise TypeError(f"{where}.{key}: branches disagree on the type")
+        elif "enum" in sub:
+            have["enum"] = list(dict.fromkeys([*have.get("enum", []), *sub["enum"]]))
+
+
+def _enum_type(values: list) -> str:
+    kinds = {type(v) for v in values}
+    for py, name in ((bool, "boolean"), (str, "string"), (int, "integer")):
+        if kinds == {py}:
+            return name
+    if kinds <= {int, float}:
+        return "number"
+    raise TypeError(f"enum {values!r} mixes types")
+
+
+def foxglove_plain(schema: dict, where: str = "config") -> dict:
+    """``schema`` (hil.json_schema's, draft-07) in the form Foxglove's parser reads: ``X | None``
+    as X (None is an omitted key), a tagged union as one object with every branch's fields,
+    a typed enum, a fixed tuple as an array of its one item type, pairs in an array as
+    objects (:data:`CONFIG_PAIRS`), no ``additionalProperties: false``."""
+    out = {k: v for k, v in schema.items() if k not in ("$schema", "anyOf", "oneOf", "items")}
+    out.pop("additionalProperties", None)
+    out.pop("required", None)
+    if "anyOf" in schema:
+        options = [s for s in schema["anyOf"] if s.get("type") != "null"]
+        if len(options) != 1:
+            raise TypeError(f"{where}: a union of {len(options)} types")
+        return {**foxglove_plain(options[0], where), **out}
+    if "oneOf" in schema:
+        merged: dict = {}
+        for branch in schema["oneOf"]:
+            _merge_properties(merged, branch.get("properties", {}), where)
+        return foxglove_plain({**out, "type": "object", "properties": merged}, where)
+    if "enum" in schema and "type" not in out:
+        out["type"] = _enum_type(schema["enum"])
+    if out.get("type") == "object":
+        props = schema.get("properties", {})
+        out["properties"] = {k: foxglove_plain(v, f"{where}.{k}") for k, v in props.items()}
+    if out.get("type") == "array":
+        out["items"] = _plain_items(schema.get("items", {}), where)
+    return out
+
+
+def _plain_items(items: dict | list, where: str) -> dict:
+    if isinstance(items, list):  # a fixed tuple: one item type
+        plain = [foxglove_plain(i, where) for i in items]
+        if any(p != plain[0] for p in plain):
+            raise TypeError(f"{where}: a tuple of mixed types")
+        return plain[0]
+    if items.get("type") == "array":  # an array of fixed tuples: of objects, members named
+        names = CONFIG_PAIRS.get(where.removeprefix("config."))
+        members = items.get("items")
+        if names is None or not isinstance(members, list) or len(names) != len(members):
+            raise TypeError(f"{where}: an array of arrays needs member names in CONFIG_PAIRS")
+        props = {n: foxglove_plain(m, f"{where}.{n}") for n, m in zip(names, members, strict=True)}
+        return {"type": "object", "properties": props}
+    return foxglove_plain(items, where)
+
+
+@functools.cache
+def config_schema() -> dict:
+    """The /hil/config record's schema (made on first use: it imports the config)."""
+    from hil.config import ExperimentConfig
+    from hil.json_schema import object_schema
+
+    config = foxglove_plain(object_schema(ExperimentConfig))
+    config["description"] = "the fully resolved config; a null (no value) is an omitted key"
+    return record_schema(
+        "hil.Config",
+        "the fully resolved experiment config; a new message per accepted change",
+        {
+            "revision": _int("0 at start, +1 per accepted run-time change", minimum=0),
+            "seq": _int("the cycle from which this revision applies", minimum=0),
+            "config": config,
+            "changed": {"type": "array", "items": STRING, "description": "key paths changed"},
+            "source": _str("where the config came from (file, hil ctl)"),
+        },
+        required=["revision", "config"],
+    )
+
+
+def config_to_log(config: dict, path: str = "") -> dict:
+    """A config_to_dict() mapping in its logged form: None values omitted, the pairs of
+    :data:`CONFIG_PAIRS` as objects. :func:`config_from_log` is the inverse."""
+    out: dict = {}
+    for key, value in config.items():
+        sub = f"{path}.{key}" if path else str(key)
+        if value is None:
+            continue
+        if isinstance(value, dict):
+            value = config_to_log(value, sub)
+        elif sub in CONFIG_PAIRS and isinstance(value, list | tuple):
+            names = CONFIG_PAIRS[sub]
+            value = [dict(zip(names, item, strict=True)) for item in value]
+        out[key] = value
+    return out
+
+
+def config_from_log(config: dict) -> dict:
+    """A logged /hil/config ``config`` (this version's or an older file's) as the mapping
+    ``hil.config`` loads: the pairs back to lists, every omitted key that may be None as None
+    (the record is the fully resolved config, so a missing key is a null, not a default)."""
+    from hil.config import ExperimentConfig
+    from hil.json_schema import object_schema
+
+    return _restore(config, object_schema(ExperimentConfig), "")
+
+
+def _restore(value: Any, schema: dict, path: str) -> Any:
+    if "anyOf" in schema:
+        options = [s for s in schema["anyOf"] if s.get("type") != "null"]
+        return value if value is None else _restore(value, options[0], path)
+    if "oneOf" in schema and isinstance(value, dict):  # the branch the record's type names
+        tag = value.get("type")
+        for branch in schema["oneOf"]:
+            if tag in branch.get("properties", {}).get("type", {}).get("enum", ()):
+                return _restore(value, branch, path)
+        return value
+    if isinstance(value, dict) and "properties" in schema:
+        out = dict(value)
+        for key, sub in schema["properties"].items():
+            here = f"{path}.{key}" if path else key
+            if key in out:
+                out[key] = _restore(out[key], sub, here)
+            elif any(s.get("type") == "null" for s in sub.get("anyOf", ())):
+                out[key] = None
+        return out
+    if path in CONFIG_PAIRS and isinstance(value, list):
+        names = CONFIG_PAIRS[path]
+        return [[i[n] for n in names] if isinstance(i, dict) else i for i in value]
+    return value
+
+
+_STATIC_SCHEMAS: dict[str, dict] = {
     topics.CYCLE: CYCLE,
     topics.CAN_RX: CAN_FRAME,
     topics.CAN_TX: CAN_FRAME,
-    topics.CONFIG: CONFIG,
     topics.EVENTS: FOXGLOVE_LOG,
     topics.STATS: STATS,
     topics.PLANT_STATE: PLANT_STATE,
 }
 
 
+def topic_schemas() -> dict[str, dict]:
+    """topic -> JSON Schema, every topic of :data:`hil.mcapio.topics.TOPICS`."""
+    return {**_STATIC_SCHEMAS, topics.CONFIG: config_schema()}
+
+
+def __getattr__(name: str) -> Any:
+    if name == "TOPIC_SCHEMAS":  # the config's part imports hil.config: only on use
+        return topic_schemas()
+    if name == "CONFIG":
+        return config_schema()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def schema_for(topic: str) -> dict:
     """The topic's schema; an unknown topic gets a permissive object schema."""
-    return TOPIC_SCHEMAS.get(topic, GENERIC)
+    if topic == topics.CONFIG:
+        return config_schema()
+    return _STATIC_SCHEMAS.get(topic, GENERIC)
 
 
 # --- foxglove.Log events -------------------------------------------------------------
@@ -275,17 +478,32 @@ def _nonfinite_name(x: float) -> str:
     return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
 
 
+_OMIT = object()
+
+
 def _sanitise(value: Any, path: str, found: dict[str, str]) -> Any:
+    """NaN/inf named in ``found`` and omitted from objects (``null`` in a list)."""
     if isinstance(value, float):
         if math.isfinite(value):
             return value
         found[path] = _nonfinite_name(value)
-        return None
+        return _OMIT
     if isinstance(value, dict):
-        return {k: _sanitise(v, f"{path}.{k}" if path else str(k), found) for k, v in value.items()}
+        out = {}
+        for k, v in value.items():
+            clean = _sanitise(v, f"{path}.{k}" if path else str(k), found)
+            if clean is not _OMIT:
+                out[k] = clean
+        return out
     if isinstance(value, list | tuple):
-        return [_sanitise(v, f"{path}[{i}]", found) for i, v in enumerate(value)]
+        items = (_sanitise(v, f"{path}[{i}]", found) for i, v in enumerate(value))
+        return [None if v is _OMIT else v for v in items]
     return value
+
+
+def _without_nones(record: dict) -> dict:
+    """The record without its top-level None values (a missing value is an omitted field)."""
+    return {k: v for k, v in record.items() if v is not None}
 
 
 def _to_plain(value: Any) -> Any:
@@ -311,12 +529,15 @@ except ImportError:  # not installed: the stdlib path below does everything
 #: makes the common check one lookup: a tx frame's "channel"; any guess is checked in full)
 _none_keys: tuple[str, ...] = ()
 _MISSING = object()
+#: key -> its ``"key":null`` member as orjson writes it
+_NULL_MEMBERS: dict[str, bytes] = {}
 
 
 def _nulls_are_nones(n: int, record: dict) -> bool:
     """True when the ``n`` ``null`` tokens in orjson's output are ``record``'s top-level None
     values: each gives exactly one, so equal counts leave no room for a NaN/inf, a nested
-    None or "null" inside a string (those take the exact path)."""
+    None or "null" inside a string (those take the exact path). The keys are then in
+    ``_none_keys``."""
     global _none_keys
     guess = _none_keys
     if n == len(guess):
@@ -326,10 +547,29 @@ def _nulls_are_nones(n: int, record: dict) -> bool:
         else:
             return True
     keys = tuple(k for k, v in record.items() if v is None)
-    if len(keys) != n:
+    if len(keys) != n or not all(isinstance(k, str) for k in keys):
         return False
     _none_keys = keys
     return True
+
+
+def _drop_null_members(data: bytes, keys: tuple[str, ...]) -> bytes | None:
+    """orjson's output without the top-level ``"key":null`` members of ``keys`` (each occurs
+    once: every ``null`` in ``data`` is one of them, see :func:`_nulls_are_nones`)."""
+    for key in keys:
+        member = _NULL_MEMBERS.get(key)
+        if member is None:
+            member = _NULL_MEMBERS[key] = _ORJSON(key) + b":null"
+        i = data.find(member)
+        if i < 0:
+            return None
+        j = i + len(member)
+        if data[i - 1] == 44:  # a comma before it: it is not the first member
+            i -= 1
+        elif data[j] == 44:
+            j += 1
+        data = data[:i] + data[j:]
+    return data
 
 
 def _numpy_encode(record: dict) -> bytes | None:
@@ -340,30 +580,43 @@ def _numpy_encode(record: dict) -> bytes | None:
         return None
 
 
-def encode(record: dict) -> bytes:
-    """Record -> compact UTF-8 JSON; NaN/inf become null and are named in ``nonfinite``.
-
-    Fast path: orjson, which writes NaN/inf as a bare ``null``. Its output is kept only when
-    it holds no more ``null`` tokens than the record has top-level None values
-    (:func:`_nulls_are_nones`); otherwise, and for types orjson refuses (bytes, integers
-    beyond 64 bits, non-str keys), the exact stdlib path below. numpy scalars and arrays
-    are orjson's too (a controller's numpy.float64 costs ~1.4 us there, ~20 us on the stdlib
-    path); a numpy.float32 is written as its shortest float32 digits.
-    """
-    if _ORJSON is not None:
-        try:
-            data = _ORJSON(record)
-        except TypeError:
-            data = _numpy_encode(record)
-        # count, not `in`: the faster scan here (0.8 against 1.4 us for a 700-byte record)
-        if data is not None and (not (n := data.count(b"null")) or _nulls_are_nones(n, record)):
-            return data
+def _fast_encode(record: dict) -> bytes | None:
+    """orjson's output when it is exact (no NaN/inf, no nested None), top-level None dropped."""
     try:
-        return _ENCODE(record).encode()
+        data = _ORJSON(record)
+    except TypeError:
+        data = _numpy_encode(record)
+    if data is None:
+        return None
+    # count, not `in`: the faster scan here (0.8 against 1.4 us for a 700-byte record)
+    if not (n := data.count(b"null")):
+        return data
+    if _nulls_are_nones(n, record):
+        return _drop_null_members(data, _none_keys)
+    return None
+
+
+def encode(record: dict) -> bytes:
+    """Record -> compact UTF-8 JSON; a top-level None is omitted, so is a NaN/inf (named in
+    ``nonfinite``; in a list it stays in place as ``null``).
+
+    Fast path: orjson, which writes None and NaN/inf as a bare ``null``. Its output is kept
+    only when it holds no more ``null`` tokens than the record has top-level None values
+    (:func:`_nulls_are_nones`), whose members are then cut out of the bytes; otherwise, and
+    for types orjson refuses (bytes, integers beyond 64 bits, non-str keys), the exact
+    stdlib path below. numpy scalars and arrays are orjson's too (a controller's
+    numpy.float64 costs ~1.4 us there, ~20 us on the stdlib path); a numpy.float32 is
+    written as its shortest float32 digits.
+    """
+    if _ORJSON is not None and (data := _fast_encode(record)) is not None:
+        return data
+    plain = _without_nones(record)
+    try:
+        return _ENCODE(plain).encode()
     except (ValueError, TypeError):
         pass
     found: dict[str, str] = {}
-    clean = _sanitise(_to_plain(record), "", found)
+    clean = _sanitise(_to_plain(plain), "", found)
     if found:
         clean["nonfinite"] = {**clean.get("nonfinite", {}), **found}
     try:
