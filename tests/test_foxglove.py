@@ -18,6 +18,7 @@ import dataclasses
 import io
 import json
 import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -288,3 +289,25 @@ def test_plant_state_declares_every_models_keys_and_the_emulators(logs) -> None:
     seen = set().union(*(r.keys() for r in LogReader(logs["hil sim"]).records(PLANT_STATE)))
     declared = set(schemas.PLANT_STATE["properties"]) - {"nonfinite"}
     assert declared == model_keys | (seen - sim_plant)
+
+
+def test_a_wall_clock_sim_is_wall_clock_throughout(tmp_path: Path, monkeypatch) -> None:
+    """`hil sim --wall-clock`: every log time, frame and event timestamp is the epoch clock,
+    within the run (the plant state and revision 0 too, not simulated time from 0)."""
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    t0 = time.time_ns()
+    argv = ["sim", "--wall-clock", "--duration", "0.3", "--json", "-q"]
+    summary = json.loads(_quiet_main([*argv, "--log-dir", str(tmp_path / "logs")]))
+    t1 = time.time_ns()
+    reader = LogReader(summary["log"])
+    assert log_info(reader.metadata()) == (schemas.LOG_SCHEMA_VERSION, "wall")
+    topics_seen = set()
+    for m in reader.messages():
+        topics_seen.add(m.topic)
+        assert t0 <= m.log_time_ns <= t1, (m.topic, m.log_time_ns)
+        rec = json.loads(m.data)
+        if m.topic in (CAN_RX, CAN_TX):
+            assert t0 <= rec["timestamp_s"] * 1e9 <= t1, rec
+        elif m.topic == EVENTS:
+            assert t0 <= rec["timestamp"]["sec"] * 10**9 + rec["timestamp"]["nsec"] <= t1, rec
+    assert {CONFIG, PLANT_STATE, CAN_RX, CAN_TX, EVENTS} <= topics_seen

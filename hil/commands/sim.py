@@ -95,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
     progress = Progress(f"hil sim {Path(args.config).name}", args.quiet or args.json)
     log = None
     try:
-        sink.put(CONFIG, config_record(cfg, seq=0, source=str(args.config)), 0)
+        rec = config_record(cfg, seq=0, source=str(args.config))
+        sink.put(CONFIG, rec, None if args.wall_clock else 0)
         with Stopper() as stop:
             sim = run_sim(
                 cfg,

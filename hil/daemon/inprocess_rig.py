@@ -157,7 +157,8 @@ def run_sim(
 
     def on_state(rec: dict) -> None:
         true_speed.append(rec.get("motor_speed_rad_s", float("nan")))
-        sink.put_wait(PLANT_STATE, rec, round(rec["plant_time_s"] * 1e9), 1.0)
+        t = None if wall_clock else round(rec["plant_time_s"] * 1e9)  # the file's time base
+        sink.put_wait(PLANT_STATE, rec, t, 1.0)
 
     rig = InProcessRig(
         cfg, clock, settings=settings, on_state=on_state, tamper=tamper, seed=seed, protocol=proto
