@@ -529,8 +529,8 @@ except ImportError:  # not installed: the stdlib path below does everything
 #: makes the common check one lookup: a tx frame's "channel"; any guess is checked in full)
 _none_keys: tuple[str, ...] = ()
 _MISSING = object()
-#: key -> its ``"key":null`` member as orjson writes it
-_NULL_MEMBERS: dict[str, bytes] = {}
+#: key -> its ``"key":null`` member as orjson writes it: after a comma, before one, alone
+_NULL_MEMBERS: dict[str, tuple[bytes, bytes, bytes]] = {}
 
 
 def _nulls_are_nones(n: int, record: dict) -> bool:
@@ -554,21 +554,21 @@ def _nulls_are_nones(n: int, record: dict) -> bool:
 
 
 def _drop_null_members(data: bytes, keys: tuple[str, ...]) -> bytes | None:
-    """orjson's output without the top-level ``"key":null`` members of ``keys`` (each occurs
-    once: every ``null`` in ``data`` is one of them, see :func:`_nulls_are_nones`)."""
+    """orjson's output without the top-level ``"key":null`` members of ``keys``: each occurs
+    once and nowhere else, since every ``null`` in ``data`` is one of them
+    (:func:`_nulls_are_nones`) and a key's quotes would be escaped inside a string."""
     for key in keys:
-        member = _NULL_MEMBERS.get(key)
-        if member is None:
-            member = _NULL_MEMBERS[key] = _ORJSON(key) + b":null"
-        i = data.find(member)
-        if i < 0:
+        forms = _NULL_MEMBERS.get(key)
+        if forms is None:
+            member = _ORJSON(key) + b":null"
+            forms = _NULL_MEMBERS[key] = (b"," + member, member + b",", member)
+        for form in forms:  # one C call each; the first fits every member but the first
+            cut = data.replace(form, b"", 1)
+            if len(cut) != len(data):
+                data = cut
+                break
+        else:
             return None
-        j = i + len(member)
-        if data[i - 1] == 44:  # a comma before it: it is not the first member
-            i -= 1
-        elif data[j] == 44:
-            j += 1
-        data = data[:i] + data[j:]
     return data
 
 
