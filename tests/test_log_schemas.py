@@ -4,6 +4,8 @@
   it declares (none declares ``$schema``: Draft 2020-12, what ``jsonschema`` assumes);
 - every message of a fresh ``hil sim`` log validates against its channel's schema as stored
   in that MCAP file;
+- every topic schema is Foxglove-plain (the rule tests/test_foxglove.py checks with Foxglove's
+  own parser under node, read here for a machine without node);
 - /hil/events against Foxglove's own ``foxglove.Log`` (tests/data/foxglove_Log.json, vendored
   from ``@foxglove/schemas`` 2.1.0, see tests/data/README.md): our events validate, and our
   schema's fields, types and level values are Foxglove's.
@@ -148,3 +150,36 @@ def test_events_schema_has_foxglove_logs_fields_and_types() -> None:
 )
 def test_events_schema_requires_what_foxglove_log_requires() -> None:
     assert events_schema_diff() == []
+
+
+def foxglove_plain_problems(schema: dict, where: str) -> list[str]:
+    """What Foxglove's parser refuses (tests/test_foxglove.py runs the parser itself; this is
+    the same rule read here, for a machine without node): a type array, an object without
+    ``properties``, an enum or a field without a ``type`` (a oneOf of number constants, the
+    foxglove.Log level, is the parser's one exception), an array of arrays."""
+    if "oneOf" in schema:
+        ok = all(isinstance(o.get("const"), int | float) for o in schema["oneOf"])
+        return [] if ok else [f"{where}: oneOf of non-number constants"]
+    kind = schema.get("type")
+    if not isinstance(kind, str):
+        return [f"{where}: type {kind!r}"]
+    if kind == "object":
+        if not isinstance(schema.get("properties"), dict):
+            return [f"{where}: an object without properties"]
+        return [
+            p
+            for key, sub in schema["properties"].items()
+            for p in foxglove_plain_problems(sub, f"{where}.{key}")
+        ]
+    if kind == "array":
+        items = schema.get("items", {})
+        if not isinstance(items, dict) or items.get("type") == "array":
+            return [f"{where}: array items {items!r}"]
+        return foxglove_plain_problems(items, f"{where}[]")
+    return []
+
+
+@pytest.mark.parametrize("topic", sorted(schemas.TOPIC_SCHEMAS))
+def test_every_topic_schema_is_foxglove_plain(topic: str) -> None:
+    assert foxglove_plain_problems(schemas.TOPIC_SCHEMAS[topic], topic) == []
+    assert foxglove_plain_problems(schemas.GENERIC, "generic") == []
