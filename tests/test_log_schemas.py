@@ -183,3 +183,16 @@ def foxglove_plain_problems(schema: dict, where: str) -> list[str]:
 def test_every_topic_schema_is_foxglove_plain(topic: str) -> None:
     assert foxglove_plain_problems(schemas.TOPIC_SCHEMAS[topic], topic) == []
     assert foxglove_plain_problems(schemas.GENERIC, "generic") == []
+
+
+def test_an_old_record_with_nulls_reads_as_before() -> None:
+    """Schema version 1 wrote null for a missing or non-finite value: decode still restores
+    the NaN/inf it names, and a null stays None (``rec.get(key)`` is None either way)."""
+    old = b'{"seq":3,"t_encoder_ns":null,"speed_rad_s":null,"nonfinite":{"speed_rad_s":"-inf"}}'
+    rec = schemas.decode(old)
+    assert rec == {"seq": 3, "t_encoder_ns": None, "speed_rad_s": -float("inf")}
+    new = schemas.decode(
+        schemas.encode({"seq": 3, "t_encoder_ns": None, "speed_rad_s": -float("inf")})
+    )
+    assert new == {"seq": 3, "speed_rad_s": -float("inf")}
+    assert all(rec.get(k) == new.get(k) for k in ("seq", "t_encoder_ns", "speed_rad_s"))
