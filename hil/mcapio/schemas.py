@@ -580,22 +580,6 @@ def _numpy_encode(record: dict) -> bytes | None:
         return None
 
 
-def _fast_encode(record: dict) -> bytes | None:
-    """orjson's output when it is exact (no NaN/inf, no nested None), top-level None dropped."""
-    try:
-        data = _ORJSON(record)
-    except TypeError:
-        data = _numpy_encode(record)
-    if data is None:
-        return None
-    # count, not `in`: the faster scan here (0.8 against 1.4 us for a 700-byte record)
-    if not (n := data.count(b"null")):
-        return data
-    if _nulls_are_nones(n, record):
-        return _drop_null_members(data, _none_keys)
-    return None
-
-
 def encode(record: dict) -> bytes:
     """Record -> compact UTF-8 JSON; a top-level None is omitted, so is a NaN/inf (named in
     ``nonfinite``; in a list it stays in place as ``null``).
@@ -608,8 +592,19 @@ def encode(record: dict) -> bytes:
     numpy.float64 costs ~1.4 us there, ~20 us on the stdlib path); a numpy.float32 is
     written as its shortest float32 digits.
     """
-    if _ORJSON is not None and (data := _fast_encode(record)) is not None:
-        return data
+    if _ORJSON is not None:  # inline, not a helper: a call costs ~0.1 us here
+        try:
+            data = _ORJSON(record)
+        except TypeError:
+            data = _numpy_encode(record)
+        # count, not `in`: the faster scan here (0.8 against 1.4 us for a 700-byte record)
+        if data is not None:
+            if not (n := data.count(b"null")):
+                return data
+            if _nulls_are_nones(n, record):
+                cut = _drop_null_members(data, _none_keys)
+                if cut is not None:
+                    return cut
     plain = _without_nones(record)
     try:
         return _ENCODE(plain).encode()
