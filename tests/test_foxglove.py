@@ -311,3 +311,14 @@ def test_a_wall_clock_sim_is_wall_clock_throughout(tmp_path: Path, monkeypatch) 
         elif m.topic == EVENTS:
             assert t0 <= rec["timestamp"]["sec"] * 10**9 + rec["timestamp"]["nsec"] <= t1, rec
     assert {CONFIG, PLANT_STATE, CAN_RX, CAN_TX, EVENTS} <= topics_seen
+
+
+def test_an_omitted_none_comes_back_as_none_not_as_the_fields_default() -> None:
+    """controller.memory_length (full memory) and operation.rig_heartbeat_timeout_s (off) have
+    non-None defaults: their logged None (an omitted key) must not read back as those."""
+    want = config_to_dict(load_config(DEFAULT_CONFIG))
+    want["controller"]["memory_length"] = None
+    want["operation"]["rig_heartbeat_timeout_s"] = None
+    cfg = from_mapping(ExperimentConfig, schemas.config_from_log(schemas.config_to_log(want)))
+    assert cfg.controller.memory_length is None and cfg.operation.rig_heartbeat_timeout_s is None
+    assert config_to_dict(cfg) == want

@@ -411,9 +411,9 @@ def test_a_revision_config_round_trips_to_the_same_controller_config(operated):
     """What the check rebuilds each revision from: the logged dict parses back to a config
     equal to the one that ran (config_to_dict round-trips)."""
     revs = list(LogReader(operated).records(CONFIG))
-    cfg1 = parse_config(revs[1]["config"])
+    cfg1 = parse_config(schemas.config_from_log(revs[1]["config"]))  # the logged form's inverse
     assert cfg1.controller.kp == 0.4
-    assert config_to_dict(cfg1) == revs[1]["config"]
+    assert schemas.config_to_log(config_to_dict(cfg1)) == revs[1]["config"]
 
 
 def test_check_cycles_against_the_supervisor_itself_with_flipping_saturation():

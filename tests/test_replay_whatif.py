@@ -11,7 +11,7 @@ import json
 
 import pytest
 
-from hil.mcapio import LogReader
+from hil.mcapio import LogReader, schemas
 from hil.mcapio.topics import CONFIG, CYCLE
 from tests.test_replay_check import CONFIGS, hil, sim_log, write_config
 
@@ -64,7 +64,7 @@ def test_whatif_metrics_equal_both_hil_sim_runs(capsys, logged, tmp_path):
     assert new.complete and d["whatif_log"].startswith(str(tmp_path))
     rev0 = next(new.records(CONFIG))
     assert rev0["config"]["controller"]["kp"] == 18.032
-    assert rev0["config"]["setpoint"]["steps"] == STEPS
+    assert schemas.config_from_log(rev0["config"])["setpoint"]["steps"] == STEPS
     assert sum(1 for _ in new.records(CYCLE)) == sim["cycles"]
 
 

@@ -126,7 +126,8 @@ def _check(args, reader, window) -> int:
     ]
     try:
         revisions, missing = check.revisions_from_records(
-            (r for t, r in side if t == CONFIG), lambda d: parse_config(d, "/hil/config")
+            (r for t, r in side if t == CONFIG),
+            lambda d: parse_config(schemas.config_from_log(d), "/hil/config"),
         )
     except check.CheckError as exc:
         raise ConfigError("FILE", args.file, str(exc)) from None
@@ -228,6 +229,7 @@ def _emit(d: dict, lines, as_json: bool) -> None:
 
 def _whatif(args, reader, window) -> int:
     from hil.config import load_config, parse_config
+    from hil.mcapio import schemas
     from hil.mcapio.topics import CONFIG, CYCLE
     from hil.replay import whatif
 
@@ -237,7 +239,7 @@ def _whatif(args, reader, window) -> int:
         raise ConfigError(
             "FILE", args.file, "has no /hil/config revision 0: its setpoints are unknown"
         )
-    logged_cfg = parse_config(rev0["config"], "/hil/config")
+    logged_cfg = parse_config(schemas.config_from_log(rev0["config"]), "/hil/config")
     length = whatif.run_length_s(list(reader.records(CYCLE)), logged_cfg.timing.period_s)
     if length <= 0:
         raise ConfigError("FILE", args.file, "has no /hil/cycle records")
