@@ -190,7 +190,7 @@ def test_part_names(tmp_path: Path) -> None:
 def test_parts_reader_reads_a_rotated_run_as_one_log(tmp_path: Path) -> None:
     cfg = LoggingConfig(rotate_bytes=ROTATE_BYTES, flush_interval_s=0.05)
     with mcapio.open_sink(tmp_path, cfg, run_name="pr", writer="inline") as sink:
-        for i in range(3000):
+        for i in range(4000):  # >= 3 parts with room (a part closes near 225 kB)
             assert sink.put_many(cycle_items(i))
     res = sink.close()
     assert len(res.parts) >= 3
@@ -198,7 +198,7 @@ def test_parts_reader_reads_a_rotated_run_as_one_log(tmp_path: Path) -> None:
         assert mcapio.parts_of(any_part) == res.parts
     log = mcapio.PartsReader(res.parts)
     assert log.complete
-    assert [r["seq"] for r in log.records(CYCLE)] == list(range(3000))
-    assert len(log.by_seq(PLANT_STATE)) == 3000
+    assert [r["seq"] for r in log.records(CYCLE)] == list(range(4000))
+    assert len(log.by_seq(PLANT_STATE)) == 4000
     assert set(log.channels()) == {CYCLE, PLANT_STATE, CAN_RX, CAN_TX}
     assert mcapio.parts_of(tmp_path / "plain.mcap") == [tmp_path / "plain.mcap"]
