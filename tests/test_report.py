@@ -127,7 +127,7 @@ class Expected:
         }
         n = len(self.cycles)
         top = float(limits["output_max"])
-        bottom = -top if limits["output_min"] is None else float(limits["output_min"])
+        bottom = -top if limits.get("output_min") is None else float(limits["output_min"])
         self.values["limits.output_max"] = np.full(n, top)
         self.values["limits.output_min"] = np.full(n, bottom)
         if plant:

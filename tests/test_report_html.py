@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.mcapio import schemas
 from hil.mcapio.reader import LogReader
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,7 +102,8 @@ def test_page_loads_every_figure_and_a_row_per_step(tmp_path: Path) -> None:
     reader = LogReader(log)
     (config,) = list(reader.records("/hil/config"))
     last_t = max(r["plant_time_s"] for r in reader.records("/hil/cycle"))
-    steps = [t for t, _ in config["config"]["setpoint"]["steps"] if t < last_t]
+    logged = schemas.config_from_log(config["config"])  # the logged form: pairs as objects
+    steps = [t for t, _ in logged["setpoint"]["steps"] if t < last_t]
     assert len(steps) == 3
     assert found["rows"] == 2 * len(steps)
     assert len(found["images"]) == 4

@@ -197,8 +197,10 @@ def _limits(configs: list[dict], seq: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def _steps(configs: list[dict]) -> list[tuple[float, float]]:
     """The setpoint steps of the first config revision (what ``hil sim`` measured)."""
+    from hil.mcapio.schemas import config_from_log  # the logged form: pairs as objects
+
     for rec in sorted(configs, key=lambda r: r.get("revision", 0)):
-        steps = ((rec.get("config") or {}).get("setpoint") or {}).get("steps")
+        steps = (config_from_log(rec.get("config") or {}).get("setpoint") or {}).get("steps")
         if steps:
             return [(float(t), float(v)) for t, v in steps]
     return []
