@@ -344,3 +344,16 @@ def test_append_refuses_a_file_with_attachments(tmp_path: Path) -> None:
         w.add_attachment(1, 1, "notes.txt", "text/plain", b"bench B2")
         w.finish()
     _unchanged_after(path, ValueError, "attachments")
+
+
+@pytest.mark.parametrize("channel", ["vcan0", 0, 3, None])
+def test_a_frame_record_declares_its_channel_as_the_schema_says(channel) -> None:
+    from hil.mcapio.can_plugin import frame_from_record, frame_record
+    from hil.mcapio.schemas import CAN_FRAME, validate
+
+    rec = frame_record(can.Message(arbitration_id=0x110, data=b"\x01", channel=channel), "tx")
+    assert validate(rec, CAN_FRAME) == []
+    assert ("channel" in rec) is (channel is not None)  # omitted, never null
+    assert frame_from_record(rec).channel == channel and type(
+        frame_from_record(rec).channel
+    ) is type(channel)

@@ -46,8 +46,9 @@ log = logging.getLogger("hil.mcapio")
 
 
 def frame_record(msg: can.Message, direction: str | None = None) -> dict:
-    """The /can/rx or /can/tx record of ``msg`` (direction default: from ``msg.is_rx``)."""
-    return {
+    """The /can/rx or /can/tx record of ``msg`` (direction default: from ``msg.is_rx``);
+    ``channel`` as the schema declares it: a string, omitted when the frame has none."""
+    rec = {
         "timestamp_s": msg.timestamp,
         "arbitration_id": msg.arbitration_id,
         "is_extended_id": msg.is_extended_id,
@@ -59,8 +60,14 @@ def frame_record(msg: can.Message, direction: str | None = None) -> dict:
         "dlc": msg.dlc,
         "data": list(msg.data),
         "direction": direction or ("rx" if msg.is_rx else "tx"),
-        "channel": msg.channel if isinstance(msg.channel, str | int) else None,
     }
+    channel = msg.channel
+    if isinstance(channel, str):
+        rec["channel"] = channel
+    elif isinstance(channel, int) and not isinstance(channel, bool):
+        rec["channel"] = str(channel)
+        rec["channel_is_int"] = True  # python-can's channel 0 reads back as 0, not "0"
+    return rec
 
 
 def frame_from_record(rec: dict) -> can.Message:
@@ -77,7 +84,7 @@ def frame_from_record(rec: dict) -> can.Message:
         dlc=rec["dlc"],
         data=bytes(rec["data"]),
         is_rx=rec.get("direction", "rx") == "rx",
-        channel=rec.get("channel"),
+        channel=int(rec["channel"]) if rec.get("channel_is_int") else rec.get("channel"),
     )
 
 

@@ -141,6 +141,7 @@ CAN_FRAME = record_schema(
             "description": "received or sent by this process",
         },
         "channel": _str("python-can channel the frame came from; omitted when unknown"),
+        "channel_is_int": _bool("python-can gave the channel as an integer (read back as one)"),
     },
     required=["arbitration_id", "is_extended_id", "dlc", "data", "direction"],
 )
