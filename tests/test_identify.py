@@ -26,7 +26,9 @@ T = 0.001
 
 def _identify(capsys, *argv) -> dict:
     assert main(["identify", *argv, "--sim", "--json", "--no-log", "-q"]) == 0
-    return json.loads(capsys.readouterr().out)
+    out = json.loads(capsys.readouterr().out)
+    assert (out["state"], out["reason"]) == ("stopped", "end of the excitation"), out
+    return out
 
 
 def _config_file(tmp_path, base: str, **changes) -> str:

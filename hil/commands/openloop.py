@@ -151,9 +151,17 @@ def run_sim_table(
         if hook is not None:
             hook(loop)
         result = loop.run()
+        _ended_by_table(result, profile)
     finally:
         rig.shutdown()
     return ExperimentRun(result, tee.arrays(), states, rig.emulator.counters())
+
+
+def _ended_by_table(result, profile) -> None:
+    """The table's end stops the loop through should_stop, which the loop reports as a
+    signal: say what it was (a real signal before the end keeps "signal")."""
+    if profile is not None and profile.done and result.reason == "signal":
+        result.reason = "end of the excitation"
 
 
 def run_bus_table(
@@ -212,6 +220,7 @@ def run_bus_table(
             for what in [] if lockstep else apply_realtime(cfg.timing.realtime).warnings:
                 loop.event("warning", f"realtime: {what}")
             result = loop.run()
+            _ended_by_table(result, profile)
     finally:
         raw_bus.shutdown()
         lock.release()
