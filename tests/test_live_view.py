@@ -117,7 +117,8 @@ async def _collect(port: int, proc: subprocess.Popen) -> tuple[dict, dict[str, l
         request = [{"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": request}))
         got: dict[str, list] = {CYCLE: [], PLANT_STATE: []}
-        while len(got[CYCLE]) < WANT_CYCLES:
+        # both topics: under load the first plant states may come after 30 cycles' worth
+        while len(got[CYCLE]) < WANT_CYCLES or len(got[PLANT_STATE]) < WANT_CYCLES // 2:
             frame = await asyncio.wait_for(ws.recv(), 30)
             if isinstance(frame, bytes):
                 sub, t, payload = _message_data(frame)
