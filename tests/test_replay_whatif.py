@@ -118,3 +118,17 @@ def test_whatif_with_a_bad_config_exits_2(capsys, logged, tmp_path):
     tight = write_config(tmp_path, "ma_hori_paper", "tight", slow)
     rc, _, err = hil(capsys, "replay", str(log), "--controller", str(tight))
     assert rc == 2 and "speed_max_rad_s" in err
+
+
+def test_the_whatif_note_names_the_rig_keys_that_differ() -> None:
+    import dataclasses
+
+    from hil.commands.replay import _whatif_notes
+    from hil.config import load_config
+
+    a = load_config("configs/ma_hori_stable.yaml")
+    drive = dataclasses.replace(a.rig.drive, limit=a.rig.drive.limit * 2)
+    b = dataclasses.replace(a, rig=dataclasses.replace(a.rig, drive=drive))
+    assert _whatif_notes(a, a) == []
+    (note,) = _whatif_notes(a, b)
+    assert "in rig.drive.limit:" in note and "more" not in note

@@ -263,12 +263,30 @@ def _whatif(args, reader, window) -> int:
     return 0 if sim_state in ("finished", "stopped") and new_log.complete else 1
 
 
+def _differing_keys(a: dict, b: dict, prefix: str) -> list[str]:
+    """Key paths whose values differ between two nested config dicts."""
+    out = []
+    for key in sorted(set(a) | set(b)):
+        va, vb, path = a.get(key), b.get(key), f"{prefix}.{key}"
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out.extend(_differing_keys(va, vb, path))
+        elif va != vb:
+            out.append(path)
+    return out
+
+
 def _whatif_notes(logged_cfg, new_cfg) -> list[str]:
+    from hil.config import config_to_dict
+
     notes = []
     if logged_cfg.rig != new_cfg.rig:
+        keys = _differing_keys(
+            config_to_dict(logged_cfg)["rig"], config_to_dict(new_cfg)["rig"], "rig"
+        )
+        shown = ", ".join(keys[:6]) + (f" and {len(keys) - 6} more" if len(keys) > 6 else "")
         notes.append(
-            f"CONFIG's rig ({new_cfg.rig.model.type}) differs from the logged run's "
-            f"({logged_cfg.rig.model.type}): the runs are not on the same plant"
+            f"CONFIG's rig differs from the logged run's in {shown}: the runs are not on the "
+            "same plant"
         )
     if logged_cfg.timing.period_s != new_cfg.timing.period_s:
         notes.append("CONFIG's period differs from the logged run's")
