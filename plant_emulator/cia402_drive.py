@@ -38,6 +38,8 @@ from typing import Any
 
 import can
 
+from plant_emulator.emulator import advance_plant
+
 EDS_PATH = Path(str(files("plant_emulator") / "cia402.eds"))
 
 # ---- the device control state machine (CiA 402-2, device control) ------------------------
@@ -445,16 +447,7 @@ class Cia402Drive:
     # ---- plant time and commands (as the hilrig emulator's clocks) ---------------------
 
     def _advance_to(self, t: float) -> None:
-        sched = self._schedule
-        while sched and sched[0][0] <= t:
-            t_act, u = sched.popleft()
-            if t_act > self._t:
-                self.plant.advance(t_act - self._t, self._u)
-                self._t = t_act
-            self._u = u
-        if t > self._t:
-            self.plant.advance(t - self._t, self._u)
-            self._t = t
+        self._t, self._u = advance_plant(self.plant, self._schedule, self._t, self._u, t)
 
     def _command(self, u: float, now: float) -> None:
         if self._lockstep:

@@ -52,6 +52,24 @@ from plant_emulator.delay import check_command_delay
 _SEQ_HALF = SEQ_MODULUS // 2
 
 
+def advance_plant(
+    plant: Any, schedule: deque, t_s: float, u: float, to_s: float
+) -> tuple[float, float]:
+    """Advance ``plant`` from plant time ``t_s`` (input ``u`` held) to ``to_s``, applying each
+    ``(t_act, u_new)`` of ``schedule`` due by then at its own time; returns the new (t, u).
+    One rule for every emulated rig (the hilrig emulator and the CiA 402 drive)."""
+    while schedule and schedule[0][0] <= to_s:
+        t_act, u_next = schedule.popleft()
+        if t_act > t_s:
+            plant.advance(t_act - t_s, u)
+            t_s = t_act
+        u = u_next
+    if to_s > t_s:
+        plant.advance(to_s - t_s, u)
+        t_s = to_s
+    return t_s, u
+
+
 @dataclass(frozen=True)
 class EmulatorSettings:
     """What the emulator needs from an experiment config (plain values)."""
@@ -173,16 +191,7 @@ class Emulator:
 
     def _advance_to(self, t: float) -> None:
         """Advance the plant to plant time ``t``, applying scheduled inputs on the way."""
-        sched = self._schedule
-        while sched and sched[0][0] <= t:
-            t_act, u = sched.popleft()
-            if t_act > self._t:
-                self.plant.advance(t_act - self._t, self._u)
-                self._t = t_act
-            self._u = u
-        if t > self._t:
-            self.plant.advance(t - self._t, self._u)
-            self._t = t
+        self._t, self._u = advance_plant(self.plant, self._schedule, self._t, self._u, t)
 
     def _realtime_now(self, now: float) -> float:
         return now - self._t0_mono
