@@ -14,6 +14,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from drivers.bus import BusLost, BusOpenError, RigBus, add_bus_arguments, open_bus_from
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.protocol import HEARTBEAT, RIG_RX, Protocol
     from hil.config import load_config
     from plant_emulator.boot import default_boot_file, next_boot_counter
-    from plant_emulator.emulator import Emulator, EmulatorSettings, serve
+    from plant_emulator.emulator import Emulator, EmulatorSettings
     from plant_emulator.models import make_plant
 
     cfg = load_config(args.config)
@@ -158,11 +159,7 @@ def run(args: argparse.Namespace) -> int:
             receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
         )
         sink, emulator.on_state = _state_sink(args, cfg, settings)
-        stop = threading.Event()
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: stop.set())
-        end = None if args.duration is None else time.monotonic() + args.duration
+        until = _until_stopped(args)
         if not args.quiet:
             print(
                 f"hil emulate: node {settings.node_id} on {raw_bus.channel_info}, "
@@ -171,15 +168,7 @@ def run(args: argparse.Namespace) -> int:
                 flush=True,
             )
         cpu0, wall0 = time.process_time(), time.monotonic()
-        try:
-            serve(
-                bus,
-                emulator,
-                lambda: stop.is_set() or (end is not None and time.monotonic() >= end),
-            )
-        except BusLost as exc:
-            print(f"hil emulate: {exc}", file=sys.stderr)
-            status = EXIT_BUS_LOST
+        status = _serve(bus, emulator, until)
         counters = {
             **emulator.counters(),
             "bus": dict(bus.stats),
@@ -187,10 +176,7 @@ def run(args: argparse.Namespace) -> int:
             "serve_cpu_s": time.process_time() - cpu0,
             "serve_wall_s": time.monotonic() - wall0,
         }
-        if args.stats_json:
-            Path(args.stats_json).write_text(json.dumps(counters, indent=1))
-        if not args.quiet:
-            print(f"hil emulate: stopped: {json.dumps(counters)}", file=sys.stderr)
+        _report(args, counters)
     finally:
         if sink is not None:
             sink.close()
@@ -198,11 +184,40 @@ def run(args: argparse.Namespace) -> int:
     return status
 
 
+def _until_stopped(args: argparse.Namespace) -> Callable[[], bool]:
+    """The serve loop's end: SIGINT/SIGTERM (when this is the main thread) or --duration."""
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    end = None if args.duration is None else time.monotonic() + args.duration
+    return lambda: stop.is_set() or (end is not None and time.monotonic() >= end)
+
+
+def _serve(bus, device, until: Callable[[], bool]) -> int:
+    """Serve ``device`` (the emulator or the CiA 402 drive) on ``bus``; the exit status."""
+    from plant_emulator.emulator import serve
+
+    try:
+        serve(bus, device, until)
+    except BusLost as exc:
+        print(f"hil emulate: {exc}", file=sys.stderr)
+        return EXIT_BUS_LOST
+    return EXIT_OK
+
+
+def _report(args: argparse.Namespace, counters: dict) -> None:
+    """The counters at the end: to --stats-json, and on stderr unless --quiet."""
+    if args.stats_json:
+        Path(args.stats_json).write_text(json.dumps(counters, indent=1))
+    if not args.quiet:
+        print(f"hil emulate: stopped: {json.dumps(counters)}", file=sys.stderr)
+
+
 def _run_cia402(args: argparse.Namespace, cfg) -> int:
     """``--profile cia402``: the plant behind an emulated CiA 402 drive (its own NMT, SDO
     server, PDOs and state machine: plant_emulator/cia402_drive.py)."""
     from plant_emulator.cia402_drive import Cia402Drive, DriveSettings
-    from plant_emulator.emulator import serve
     from plant_emulator.models import make_plant
 
     if cfg.limits.command_mode != "torque" or hasattr(cfg.rig.model, "input_unit"):
@@ -230,11 +245,7 @@ def _run_cia402(args: argparse.Namespace, cfg) -> int:
             receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
         )
         sink, drive.on_state = _state_sink(args, cfg, settings)
-        stop = threading.Event()
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: stop.set())
-        end = None if args.duration is None else time.monotonic() + args.duration
+        until = _until_stopped(args)
         if not args.quiet:
             print(
                 f"hil emulate: CiA 402 drive node {nid} on {raw_bus.channel_info}, "
@@ -242,18 +253,9 @@ def _run_cia402(args: argparse.Namespace, cfg) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-        try:
-            serve(
-                bus, drive, lambda: stop.is_set() or (end is not None and time.monotonic() >= end)
-            )
-        except BusLost as exc:
-            print(f"hil emulate: {exc}", file=sys.stderr)
-            status = EXIT_BUS_LOST
+        status = _serve(bus, drive, until)
         counters = {**drive.counters(), "bus": dict(bus.stats), "states": drive.state_log}
-        if args.stats_json:
-            Path(args.stats_json).write_text(json.dumps(counters, indent=1))
-        if not args.quiet:
-            print(f"hil emulate: stopped: {json.dumps(counters)}", file=sys.stderr)
+        _report(args, counters)
     finally:
         if sink is not None:
             sink.close()
