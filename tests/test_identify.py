@@ -89,6 +89,7 @@ def test_dulf_motor_k_and_t_within_2_percent(capsys, excite):
     assert fo["delay_s"] == pytest.approx(T, abs=0.2 * T)
     assert abs(fo["gain"] - 194.0) < 3 * fo["gain_ci95"] + 0.2  # the interval is honest
     assert out["held_out"]["fit_pct"] > 95.0
+    assert fo["describes_rig"] is True and "why_not" not in fo
 
 
 def test_three_inertia_resonances_within_3_percent_of_model_info(capsys, tmp_path):
@@ -267,3 +268,30 @@ def test_the_bus_path_on_a_virtual_bus_against_the_emulators_serve_loop(capsys, 
     assert out["mode"] == "rig"
     assert out["first_order"]["gain"] == pytest.approx(194.0, rel=0.02)
     assert out["first_order"]["tau_s"] == pytest.approx(0.06025, rel=0.02)
+
+
+@pytest.mark.parametrize(("excite", "why"), [("step", "longer than"), ("prbs", "held-out fit")])
+def test_a_first_order_that_does_not_fit_is_called_so(capsys, tmp_path, excite, why):
+    """The shipped three-inertia rig integrates (no viscous friction). Its step response is a
+    ramp that a first order with T far beyond the run fits well, and its PRBS response is
+    resonant, which no first order fits: in both the output says the first order does not
+    describe the rig, and says why, instead of giving k and T as a model. The DC motor's fit
+    (> 95 %, k and T within 2 %: the test above) is called a description."""
+    frag = tmp_path / "frag.yaml"
+    base = ["identify", "ma_hori_stable", "--excite", excite, "--sim", "--no-log"]
+    assert main([*base, "--duration", "2", "--json", "-q", "--out", str(frag)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["first_order"]["describes_rig"] is False
+    assert why in out["first_order"]["why_not"]
+    assert "type: dc_motor" not in frag.read_text()
+    assert main([*base, "--duration", "2", "-q"]) == 0
+    assert "does not describe this rig" in capsys.readouterr().out
+
+
+def test_first_order_why_not_rules():
+    from hil.commands.identify import first_order_why_not
+
+    assert first_order_why_not(0.06, 99.0, 2.4) is None
+    assert "held-out" in first_order_why_not(0.06, 49.9, 2.4)
+    assert "longer" in first_order_why_not(36.0, 82.0, 1.2)
+    assert first_order_why_not(float("nan"), 99.0, 2.4) is not None

@@ -30,10 +30,16 @@ log the run to MCAP, and fit:
 --sim runs against CONFIG's embedded emulator, lockstep (any machine); without it the run
 is `hil run`'s, on the config's bus, and needs the operator's --arm (status 2 otherwise).
 --out writes a config fragment (rig.model) and the `hil design` command lines to use it.
+A first order is reported as not describing the rig (`first_order.describes_rig` false and
+`first_order.why_not` in --json, no dc_motor model in the fragment) when its held-out fit is
+under 50 % or its T is longer than the data it was fitted on (an integrator within the run:
+k and T are then not identified separately).
 Exit status: 0 when the run and the first-order fit succeed, 1 on a FAULT or a failed fit,
 2 for a bad config or option."""
 
 EXCITATIONS = ("step", "chirp", "prbs")
+# Below this held-out fit (normalised RMS, %) the first order's k and T describe nothing.
+FIRST_ORDER_MIN_FIT_PCT = 50.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -164,12 +170,28 @@ def analyse(args, cfg, cycles: dict) -> dict:
         "held_out": {"from_s": cut * t, "samples": int(y.size - cut)},
     }
     out["held_out"]["fit_pct"] = nrmse_fit_pct(y[cut:], y_hat[cut:])
+    why_not = first_order_why_not(fo.tau_s, out["held_out"]["fit_pct"], cut * t)
+    out["first_order"]["describes_rig"] = why_not is None
+    if why_not is not None:
+        out["first_order"]["why_not"] = why_not
     out["fit_pct_on_fit_data"] = nrmse_fit_pct(y[:cut], y_hat[:cut])
     modes = _modes(args, cfg)
     if args.excite != "step" and modes:
         sl = running_slice(cycles)
         out["resonance"] = _resonance(args, cfg, u[sl], y[sl], modes)
     return out
+
+
+def first_order_why_not(tau_s: float, held_out_fit_pct: float, fitted_s: float) -> str | None:
+    """Why a fitted first order is no description of the rig, or None when it is one."""
+    if not held_out_fit_pct >= FIRST_ORDER_MIN_FIT_PCT:
+        return f"held-out fit {held_out_fit_pct:.1f} % is under {FIRST_ORDER_MIN_FIT_PCT:g} %"
+    if not tau_s <= fitted_s:
+        return (
+            f"T = {tau_s:.3g} s is longer than the {fitted_s:.3g} s fitted: an integrator "
+            "within this run, k and T not identified separately"
+        )
+    return None
 
 
 def _resonance(args, cfg, u, y, modes: int) -> dict:
@@ -246,6 +268,9 @@ def fragment(config_path: str, excite: str, result: dict) -> str:
         )
         lines += ["rig:", "  model:", "    type: three_inertia"]
         lines += [f"    {key}: {chain[key]:.6g}" for key in ("jm", "jg", "jl", "kg", "ks")]
+        return "\n".join(lines) + "\n"
+    if not fo.get("describes_rig", True):
+        lines.append(f"# no model: the first order does not describe this rig: {fo['why_not']}")
         return "\n".join(lines) + "\n"
     lines += [
         f"#   hil design kessler --plant-gain {k:.6g} --plant-tau {tau:.6g}",
@@ -360,6 +385,8 @@ def _emit(out: dict, as_json: bool) -> None:
     p(
         f"    held-out fit {ho['fit_pct']:.1f} % (normalised RMS, {ho['samples']} samples from {ho['from_s']:g} s)"
     )
+    if not fo.get("describes_rig", True):
+        p(f"    the first order does not describe this rig: {fo['why_not']}")
     res = out.get("resonance")
     if res and "error" not in res:
         for i, (wp, wz) in enumerate(
