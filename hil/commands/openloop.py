@@ -173,10 +173,9 @@ def run_bus_table(
     from drivers.bus import BusOpenError, RigBus, bitrate_in_effect, open_bus_from
     from drivers.protocol import DAEMON_RX, Protocol
     from hil.commands.common import Stopper
-    from hil.commands.run import _lock_key
     from hil.daemon.busload import checked_bus_load, checked_requested_bitrate
     from hil.daemon.loop import ControlLoop
-    from hil.daemon.rig_lock import RigLock
+    from hil.daemon.rig_lock import RigLock, rig_lock_key_of_bus
     from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
 
     if not getattr(args, "arm", False):
@@ -190,7 +189,7 @@ def run_bus_table(
     except BusOpenError as exc:
         raise ConfigError("bus", cfg.bus.channel, str(exc)) from None
     bitrate = bitrate_in_effect(raw_bus, requested)
-    lock = RigLock(_lock_key(raw_bus, cfg)).acquire()
+    lock = RigLock(rig_lock_key_of_bus(raw_bus, cfg.bus.node_id, cfg.bus.id_base)).acquire()
     tee = TeeSink(sink)
     try:
         bus = RigBus(raw_bus, can_filters=proto.filters(DAEMON_RX))

@@ -22,7 +22,7 @@ from hil.commands.common import (
 )
 from hil.config import load_config
 from hil.daemon.bootcount import check_instance
-from hil.daemon.rig_lock import RigLock
+from hil.daemon.rig_lock import RigLock, rig_lock_key_of_bus
 from hil.mcapio.live import add_live_arguments, announcement, live_options
 from hil.schema import ConfigError
 
@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     bitrate = bitrate_in_effect(raw_bus, requested)  # SocketCAN's own, or passed, or nominal
     try:  # the plan at the bitrate in effect, one daemon per rig (bus and node), then the log
         checked_bus_load(cfg, proto, bitrate)
-        lock = RigLock(_lock_key(raw_bus, cfg)).acquire()
+        lock = RigLock(rig_lock_key_of_bus(raw_bus, cfg.bus.node_id, cfg.bus.id_base)).acquire()
         sink = open_log(
             args,
             cfg,
@@ -129,15 +129,6 @@ def run(args: argparse.Namespace) -> int:
     )
     emit_summary(s, "run", as_json=args.json)
     return 0 if result.state in ("finished", "stopped") and (log is None or log.complete) else 1
-
-
-def _lock_key(raw_bus, cfg) -> str:
-    """The rig's lock key: the bus in effect (python-can's resolved interface and channel)."""
-    from hil.daemon.rig_lock import rig_lock_key
-
-    interface = type(raw_bus).__module__.rsplit(".", 1)[-1]
-    channel = getattr(raw_bus, "channel", None) or raw_bus.channel_info
-    return rig_lock_key(interface, str(channel), cfg.bus.node_id, cfg.bus.id_base)
 
 
 class _Profile:

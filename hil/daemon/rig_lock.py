@@ -90,6 +90,14 @@ def rig_lock_key(
     return "-".join(str(p) for p in parts)
 
 
+def rig_lock_key_of_bus(raw_bus, node_id: int, id_base: int = _DEFAULT_ID_BASE) -> str:
+    """The lock key of an open python-can bus: its resolved interface (the module that
+    implements it) and channel, so the key is the bus in effect, not the config's words."""
+    interface = type(raw_bus).__module__.rsplit(".", 1)[-1]
+    channel = getattr(raw_bus, "channel", None) or raw_bus.channel_info
+    return rig_lock_key(interface, str(channel), node_id, id_base)
+
+
 def lock_file_name(key: str) -> str:
     """``rig-<key>.lock`` with unsafe characters replaced; a key that had to be changed (or
     cut) gets a hash of the original, so two different keys never share a file."""
