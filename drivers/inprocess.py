@@ -19,7 +19,14 @@ import can
 
 
 class InProcessBus(can.BusABC):
-    """One end of an in-process channel (see :func:`in_process_pair`)."""
+    """One end of an in-process channel (see :func:`in_process_pair`).
+
+    The lockstep path costs one ``can.Message`` (positional arguments), one ``deque`` append
+    and one ``popleft``: the condition is taken only when the other end is waiting in
+    :meth:`recv` (``_waiting``, counted under it before it looks at its inbox, so a frame
+    appended meanwhile is seen by that look), and :meth:`recv` returns a queued frame at once
+    when no python-can filter is set (``BusABC.recv`` costs a clock read and a log call).
+    """
 
     def __init__(self, channel: str, inbox: deque, peer_inbox: deque, ready: threading.Condition):
         self._inbox = inbox
@@ -27,38 +34,56 @@ class InProcessBus(can.BusABC):
         self._ready = ready
         self.channel_info = f"in-process channel {channel}"
         self._channel = channel
+        self._waiting = 0  # recv() calls of this end waiting on ``ready``
+        self._peer: InProcessBus | None = None
         super().__init__(channel=channel)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._check_open()
+        if self._is_shutdown:
+            raise can.CanOperationError("the in-process channel is closed")
+        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data, is_fd, is_rx, bitrate_switch,
+        # error_state_indicator, check (keywords cost more per frame)
         copy = can.Message(
-            timestamp=time.time(),
-            arbitration_id=msg.arbitration_id,
-            is_extended_id=msg.is_extended_id,
-            is_remote_frame=msg.is_remote_frame,
-            is_error_frame=msg.is_error_frame,
-            channel=self._channel,
-            dlc=msg.dlc,
-            data=bytes(msg.data),
-            is_fd=msg.is_fd,
-            is_rx=True,
-            bitrate_switch=msg.bitrate_switch,
-            error_state_indicator=msg.error_state_indicator,
-            check=False,
+            time.time(),
+            msg.arbitration_id,
+            msg.is_extended_id,
+            msg.is_remote_frame,
+            msg.is_error_frame,
+            self._channel,
+            msg.dlc,
+            bytes(msg.data),
+            msg.is_fd,
+            True,
+            msg.bitrate_switch,
+            msg.error_state_indicator,
+            False,
         )
-        with self._ready:
-            self._peer_inbox.append(copy)
-            self._ready.notify_all()
+        self._peer_inbox.append(copy)
+        peer = self._peer
+        if peer is None or peer._waiting:
+            with self._ready:
+                self._ready.notify_all()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        inbox = self._inbox
+        if inbox and self._filters is None and not self._is_shutdown:
+            return inbox.popleft()  # the lockstep case: the answer is already queued
+        return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_open()
         inbox = self._inbox
-        if inbox:  # the lockstep case: the answer is already queued
+        if inbox:
             return inbox.popleft(), False
         if timeout == 0.0:
             return None, False
         with self._ready:
-            self._ready.wait_for(lambda: bool(inbox) or self._is_shutdown, timeout)
+            self._waiting += 1
+            try:
+                self._ready.wait_for(lambda: bool(inbox) or self._is_shutdown, timeout)
+            finally:
+                self._waiting -= 1
             return (inbox.popleft(), False) if inbox else (None, False)
 
     def _check_open(self) -> None:
@@ -76,7 +101,7 @@ def in_process_pair(channel: str = "in-process") -> tuple[InProcessBus, InProces
     a_inbox: deque[can.Message] = deque()
     b_inbox: deque[can.Message] = deque()
     ready = threading.Condition()
-    return (
-        InProcessBus(channel, a_inbox, b_inbox, ready),
-        InProcessBus(channel, b_inbox, a_inbox, ready),
-    )
+    a = InProcessBus(channel, a_inbox, b_inbox, ready)
+    b = InProcessBus(channel, b_inbox, a_inbox, ready)
+    a._peer, b._peer = b, a
+    return a, b

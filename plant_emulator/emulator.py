@@ -305,41 +305,51 @@ class Emulator:
             self._t_sync = self._realtime_now(now)
             self._advance_to(self._t_sync)
         count = self.plant.encoder_count()
+        fault = self.fault
+        enabled = self.enabled and not fault
         saturated = bool(self.plant.drive_saturated)
-        status = {
-            "enabled": int(self.enabled and not self.fault),
-            "watchdog_tripped": int(self.watchdog_tripped),
-            "fault": int(self.fault),
-            "drive_saturated": int(saturated),
-            "booted": int(self.booted),
-            "sync_lost": int(self.sync_lost),
-        }
         if not self._lockstep and not self._immediate and self._pending_sync_u is not None:
             self._u = self._pending_sync_u  # synchronous: COMMAND(n-1) acts at SYNC(n)
             self._pending_sync_u = None
         rig_time_us = round(self._t_sync * 1e6) % self._rig_time_modulus
+        # one literal dict per frame and per record (no merges): the status signals in the
+        # DBC's order, as 0/1 on the wire and as bools in the record
         frame = self.proto.message(
             ENCODER,
             {
                 "count": count,
                 "rig_time_us": rig_time_us,
                 "seq": seq % self._enc_seq_modulus,
-                **status,
+                "enabled": int(enabled),
+                "watchdog_tripped": int(self.watchdog_tripped),
+                "fault": int(fault),
+                "drive_saturated": int(saturated),
+                "booted": int(self.booted),
+                "sync_lost": int(self.sync_lost),
             },
         )
         if self.on_state is not None:
-            record = {
-                "seq": seq,
-                "tick": self._ticks,
-                "plant_time_s": self._t_sync,
-                "count": count,
-                "input": self._u,
-                **{k: bool(v) for k, v in status.items()},
-                **self.plant.state(),
-            }
-            record["plant_time_s"] = self._t_sync
-            self.on_state(record)
+            self.on_state(self._state_record(seq, count, enabled, saturated))
         return frame
+
+    def _state_record(self, seq: int, count: int, enabled: bool, saturated: bool) -> dict:
+        """The /plant/state record of the SYNC just answered (the plant's own fields last)."""
+        record = {
+            "seq": seq,
+            "tick": self._ticks,
+            "plant_time_s": self._t_sync,
+            "count": count,
+            "input": self._u,
+            "enabled": enabled,
+            "watchdog_tripped": self.watchdog_tripped,
+            "fault": self.fault,
+            "drive_saturated": saturated,
+            "booted": self.booted,
+            "sync_lost": self.sync_lost,
+        }
+        record.update(self.plant.state())
+        record["plant_time_s"] = self._t_sync
+        return record
 
     # ---- COMMAND --------------------------------------------------------------------------
 

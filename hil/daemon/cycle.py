@@ -86,10 +86,12 @@ class State(enum.StrEnum):
     FAULT = "fault"
 
 
-#: states in which the drive may be enabled (rig faults, heartbeats and EMCYs trip here)
-ACTIVE = frozenset({State.ARMED, State.RUNNING, State.STOPPING})
+#: states in which the drive may be enabled (rig faults, heartbeats and EMCYs trip here);
+#: tuples, not sets: ``in`` on a tuple of members compares identity first, while a set
+#: hashes the member (``Enum.__hash__`` is a Python call, ~0.2 us, several per cycle)
+ACTIVE = (State.ARMED, State.RUNNING, State.STOPPING)
 #: states in which the controller runs
-CONTROLLING = frozenset({State.RUNNING, State.STOPPING})
+CONTROLLING = (State.RUNNING, State.STOPPING)
 
 
 class Refused(Exception):
@@ -118,6 +120,8 @@ OFF = Command()
 _RESET = Command(fault_reset=True)
 # plain ints: an IntFlag ``&`` builds an enum member, ~1 us a cycle
 _FAULT, _DRIVE_SATURATED = int(RigStatus.FAULT), int(RigStatus.DRIVE_SATURATED)
+#: the status bits that are a rig fault while running (:func:`_rig_fault`)
+_RIG_FAULT_BITS = _FAULT | int(RigStatus.WATCHDOG_TRIPPED) | int(RigStatus.SYNC_LOST)
 
 
 @dataclass(slots=True)
@@ -527,6 +531,8 @@ class Supervisor:
 
 def _rig_fault(status: int) -> str | None:
     """The cause of a rig fault in a measurement's status, or None."""
+    if not status & _RIG_FAULT_BITS:  # every cycle of a healthy run: one int test
+        return None
     bits = [b.name.lower() for b in (RigStatus.WATCHDOG_TRIPPED, RigStatus.SYNC_LOST) if status & b]
     if status & _FAULT or bits:
         return f"rig fault while running ({', '.join(bits) or 'fault bit'})"

@@ -99,13 +99,19 @@ class InProcessRig:
         self._rig_raw.send(msg)
 
     def _pump(self) -> None:
+        """The emulator's answers to what the daemon sent; ``poll`` only when nothing came
+        (``handle`` runs the watchdogs and the heartbeat itself: a poll after it at the same
+        time finds nothing due)."""
         now = self._clock.now_s()
-        emu = self.emulator
-        while (msg := self._rig_raw.recv(0.0)) is not None:
-            for out in emu.handle(msg, now):
-                self._rig_send(out)
-        for out in emu.poll(now):
-            self._rig_send(out)
+        handle, recv, send = self.emulator.handle, self._rig_raw.recv, self._rig_send
+        handled = False
+        while (msg := recv(0.0)) is not None:
+            handled = True
+            for out in handle(msg, now):
+                send(out)
+        if not handled:
+            for out in self.emulator.poll(now):
+                send(out)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> bool:
         ok = self.daemon.send(msg, timeout)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
+from operator import itemgetter, lshift
 from typing import Protocol
 
 import can
@@ -30,6 +31,9 @@ from hil.daemon.cycle import Command, CommandMode, Measurement, RigStatus
 
 #: ENCODER status signals in :class:`RigStatus` bit order
 STATUS_SIGNALS = tuple(flag.name.lower() for flag in RigStatus)
+#: the ENCODER values of :data:`STATUS_SIGNALS`, and each one's bit position
+_status_values = itemgetter(*STATUS_SIGNALS)
+_STATUS_SHIFTS = tuple(range(len(STATUS_SIGNALS)))
 #: the supervisor's state -> DAEMON_HEARTBEAT.state, then the fallback for a DBC of protocol 1
 #: (which has no armed/stopping)
 HEARTBEAT_STATES = {
@@ -151,8 +155,9 @@ class HilRigLink:
             v = self._receive(msg)
             if v is None:
                 continue
-            if int(v["seq"]) == target:
-                status = sum(int(v[s]) << i for i, s in enumerate(STATUS_SIGNALS))
+            if v["seq"] == target:
+                # the decoded raw values are ints (drivers.codec); one map, no generator
+                status = sum(map(lshift, _status_values(v), _STATUS_SHIFTS))
                 return Measurement(int(v["count"]), int(v["rig_time_us"]), status)
             self.stale += 1
         return None
