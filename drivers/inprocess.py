@@ -67,9 +67,16 @@ class InProcessBus(can.BusABC):
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         inbox = self._inbox
-        if inbox and self._filters is None and not self._is_shutdown:
-            return inbox.popleft()  # the lockstep case: the answer is already queued
+        if self._filters is None and not self._is_shutdown:
+            if inbox:
+                return inbox.popleft()  # the lockstep case: the answer is already queued
+            if timeout == 0.0:
+                return None  # a poll of an empty inbox
         return super().recv(timeout)
+
+    def pending(self) -> int:
+        """Frames queued for this end (a lockstep caller skips a poll that would find none)."""
+        return len(self._inbox)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_open()

@@ -119,7 +119,11 @@ class InProcessRig:
         return ok
 
     def recv(self, timeout: float | None) -> can.Message | None:
-        return self.daemon.recv(0.0)  # the answers are already queued
+        """The next queued answer (they are queued before ``send`` returns), or None; an
+        empty inbox answers None without the ``RigBus`` layers (which would return None)."""
+        if not self._daemon_raw.pending():
+            return None
+        return self.daemon.recv(0.0)
 
     def shutdown(self) -> None:
         self._rig_raw.shutdown()
@@ -160,11 +164,14 @@ def run_sim(
     )
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     true_speed = array("d")
+    #: where a plant state goes: the loop's cycle batch once the loop exists (one hand-off
+    #: per cycle carries it with the cycle's frames and record; states come only in cycles)
+    add = [lambda topic, rec, t: sink.put_wait(topic, rec, t, 1.0)]
 
     def on_state(rec: dict) -> None:
         true_speed.append(rec.get("motor_speed_rad_s", float("nan")))
         t = None if wall_clock else round(rec["plant_time_s"] * 1e9)  # the file's time base
-        sink.put_wait(PLANT_STATE, rec, t, 1.0)
+        add[0](PLANT_STATE, rec, t)
 
     rig = InProcessRig(
         cfg, clock, settings=settings, on_state=on_state, tamper=tamper, seed=seed, protocol=proto
@@ -187,6 +194,7 @@ def run_sim(
             keep_traces=serve is None,
             notifier=notifier,
         )
+        add[0] = loop.add_record
         with serve(loop) if serve is not None else contextlib.nullcontext():
             result = loop.run()
     finally:

@@ -50,7 +50,7 @@ from hil.daemon.operator import OperatorDesk
 from hil.daemon.result import LoopResult
 from hil.daemon.rig import HilRigLink, RigLink
 from hil.daemon.setpoint import SetpointProfile
-from hil.daemon.timing import JitterStats
+from hil.daemon.timing import JitterStats, SimulatedClock
 from hil.mcapio import schemas
 from hil.mcapio.can_plugin import frame_record
 from hil.mcapio.sink import NullSink, Sink
@@ -145,6 +145,8 @@ class ControlLoop:
         self._stats_every = max(1, round(1.0 / cfg.timing.period_s))
         self._heartbeat_ns = round(self.rig.heartbeat_period_s * 1e9)
         self._encoder_timeout_ns = round(cfg.timing.encoder_timeout_s * 1e9)
+        #: cfg.encoder.motor_rad_per_count, a chain of properties: read once per config
+        self._rad_per_count = cfg.encoder.motor_rad_per_count
         self._init_run_state()
 
     def _init_run_state(self) -> None:
@@ -163,6 +165,8 @@ class ControlLoop:
             if (self.synchronous or not self.lockstep)
             else time.monotonic
         )
+        if self.synchronous and isinstance(clock, SimulatedClock):
+            self._health_now = clock.now_s  # the same now_ns() * 1e-9, one call less
         self._sp_origin = 0  # the cycle the setpoint profile's t = 0 is at
         self.config_revision = 0
         self._last_state = State.INIT
@@ -189,6 +193,11 @@ class ControlLoop:
         if self.lockstep:
             rec["timestamp_s"] = self._log_time * 1e-9
         self._batch.append((CAN_TX if direction == "tx" else CAN_RX, rec, self._log_time))
+
+    def add_record(self, topic: str, rec: dict, log_time_ns: int | None) -> None:
+        """A record of this cycle from outside the loop (``hil sim``'s plant state), handed
+        to the sink with the cycle's own frames and record in its one hand-off."""
+        self._batch.append((topic, rec, log_time_ns))
 
     def _put_each(self, items) -> None:
         """A sink with ``put`` only (a test's list): the batch one record at a time."""
@@ -226,6 +235,7 @@ class ControlLoop:
             self.setpoint = SetpointProfile(new.setpoint, self.period_s)
             self._sp_origin = n
         self.cfg = new
+        self._rad_per_count = new.encoder.motor_rad_per_count
         self.config_revision += 1
         rec = config_record(new, self.config_revision, changed=changed, source=source)
         rec["seq"] = n
@@ -559,7 +569,7 @@ class ControlLoop:
             "count_unwrapped": step.count_unwrapped,
             "rig_time_us": step.rig_time_us,
             "encoder_status": step.status,
-            "position_rad": step.count_unwrapped * self.cfg.encoder.motor_rad_per_count,
+            "position_rad": step.count_unwrapped * self._rad_per_count,
             "speed_rad_s": step.speed_rad_s,
             "reference_rad_s": reference,
             "setpoint_rad_s": step.setpoint_rad_s,
