@@ -206,6 +206,28 @@ def _record(cfg, sim_s: float) -> _Recorder:
     return rec
 
 
+#: record fields that are the machine's (wall clock, timing), not the simulation's
+_NOT_SIMULATED = {"compute_us", "cycle_us", "timestamp_s", "channel"}
+
+
+def _digest(rec: _Recorder) -> str:
+    """SHA-256 of every /hil/cycle, /can/*, /plant/state record (and log time) handed off,
+    per topic in order, floats by repr: equal before and after iff the outputs are."""
+    import hashlib
+
+    from hil.mcapio.topics import CAN_RX, CAN_TX, CYCLE, PLANT_STATE
+
+    topics = (CYCLE, CAN_RX, CAN_TX, PLANT_STATE)
+    by_topic: dict[str, list] = {t: [] for t in topics}
+    for n in sorted(rec.handoffs):
+        for kind, args in rec.handoffs[n]:
+            for topic, record, t in args[0] if kind == "many" else [args]:
+                if topic in by_topic:
+                    kept = {k: v for k, v in record.items() if k not in _NOT_SIMULATED}
+                    by_topic[topic].append((t, kept))
+    return hashlib.sha256(repr([by_topic[t] for t in topics]).encode()).hexdigest()
+
+
 def _daemon_rx_ids(cfg) -> set[int]:
     from drivers.protocol import DAEMON_RX, Protocol
 
@@ -433,6 +455,7 @@ def worker(sim_s: float) -> dict:
     parts["loop rest + supervisor"] = rest + parts["supervisor"]
     return {
         "tree": str(Path(hil.__file__).resolve().parent.parent),
+        "outputs_sha256": _digest(rec),
         "cycles": len(whole),
         "parts_us": parts,
         "real_time_factor_discard": rtf_discard,
@@ -452,9 +475,11 @@ def _base_tree(dest: Path, ref: str = "main") -> Path:
     return dest / "tree"
 
 
-def _run_worker(tree: Path, sim_s: float) -> dict:
+def _run_worker(tree: Path, arg: float, bench_file: Path | None = None) -> dict:
+    """``worker(arg)`` of ``bench_file`` (this file) in a process importing ``tree``'s code."""
     env = dict(os.environ, PYTHONPATH=str(tree), HIL_BENCH_TREE=str(tree))
-    cmd = [sys.executable, "-c", _WORKER_SNIPPET, str(Path(__file__).resolve()), str(sim_s)]
+    bench_file = bench_file or Path(__file__).resolve()
+    cmd = [sys.executable, "-c", _WORKER_SNIPPET, str(bench_file), str(arg)]
     done = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"worker on {tree} failed:\n{done.stderr[-3000:]}")
@@ -467,7 +492,7 @@ def _run_worker(tree: Path, sim_s: float) -> dict:
 #: the worker runs this bench file's code against the tree first on sys.path
 _WORKER_SNIPPET = """
 import importlib.util, json, sys
-spec = importlib.util.spec_from_file_location("bench_cycle_parts_worker", sys.argv[1])
+spec = importlib.util.spec_from_file_location("bench_worker", sys.argv[1])
 mod = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(mod)
 print(json.dumps(mod.worker(float(sys.argv[2]))))
@@ -522,6 +547,11 @@ def main(argv: list[str] | None = None) -> None:
         f"{before[0]['cycles']} cycles each; figures: median of the rounds' medians"
     )
     print(_table(b, a))
+    digests = {r["outputs_sha256"] for r in before + after}
+    print(
+        "outputs (every cycle, frame and plant-state field but the timing ones, log times): "
+        + ("bit-identical before and after" if len(digests) == 1 else f"DIFFER: {digests}")
+    )
     rtf = {
         k: (
             float(sorted(r[k] for r in before)[len(before) // 2]),

@@ -228,7 +228,8 @@ class Emulator:
             elif name == DAEMON_HEARTBEAT:
                 self.booted = False
                 self.stats["daemon_heartbeats"] += 1
-        out.extend(self._heartbeat_due(now))  # after the answer: ENCODER goes out first
+        if now >= self._next_heartbeat:  # after the answer: ENCODER goes out first
+            out.extend(self._heartbeat_due(now))
         return out
 
     def poll(self, now: float | None = None) -> list[can.Message]:

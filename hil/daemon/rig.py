@@ -8,6 +8,7 @@ the loop decides when, and how long a read may wait.
 
 from __future__ import annotations
 
+import itertools
 from collections import Counter
 from collections.abc import Callable
 from operator import itemgetter, lshift
@@ -31,9 +32,23 @@ from hil.daemon.cycle import Command, CommandMode, Measurement, RigStatus
 
 #: ENCODER status signals in :class:`RigStatus` bit order
 STATUS_SIGNALS = tuple(flag.name.lower() for flag in RigStatus)
-#: the ENCODER values of :data:`STATUS_SIGNALS`, and each one's bit position
+#: the ENCODER values of :data:`STATUS_SIGNALS`, each one's bit position, and the status of
+#: every 0/1 combination (one lookup a cycle; other values take the sum: :func:`_status`)
 _status_values = itemgetter(*STATUS_SIGNALS)
 _STATUS_SHIFTS = tuple(range(len(STATUS_SIGNALS)))
+_STATUS_OF = {
+    bits: sum(map(lshift, bits, _STATUS_SHIFTS))
+    for bits in itertools.product((0, 1), repeat=len(STATUS_SIGNALS))
+}
+
+
+def _status(values: dict) -> int:
+    """The :class:`RigStatus` flags of an ENCODER's decoded values (bit i: signal i)."""
+    bits = _status_values(values)
+    status = _STATUS_OF.get(bits)
+    return status if status is not None else sum(map(lshift, map(int, bits), _STATUS_SHIFTS))
+
+
 #: the supervisor's state -> DAEMON_HEARTBEAT.state, then the fallback for a DBC of protocol 1
 #: (which has no armed/stopping)
 HEARTBEAT_STATES = {
@@ -156,9 +171,7 @@ class HilRigLink:
             if v is None:
                 continue
             if v["seq"] == target:
-                # the decoded raw values are ints (drivers.codec); one map, no generator
-                status = sum(map(lshift, _status_values(v), _STATUS_SHIFTS))
-                return Measurement(int(v["count"]), int(v["rig_time_us"]), status)
+                return Measurement(int(v["count"]), int(v["rig_time_us"]), _status(v))
             self.stale += 1
         return None
 

@@ -1,0 +1,169 @@
+"""The fast paths of the ``hil sim`` cycle say what the slow ones said.
+
+Each fast path (a table lookup, an early return, a skipped call, a joined hand-off) is
+compared against the rule written out the slow way, here, independently of the code.
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import can
+
+from drivers.inprocess import in_process_pair
+from drivers.protocol import DAEMON_RX, ENCODER, RIG_RX, SYNC, FrameDecoder, Protocol
+from hil.config import load_config
+from hil.daemon.cycle import RigStatus, _rig_fault
+from hil.daemon.inprocess_rig import InProcessRig, check_sim_config, run_sim
+from hil.daemon.rig import STATUS_SIGNALS, HilRigLink
+from hil.daemon.timing import SimulatedClock
+from hil.mcapio.sink import Sink
+from hil.mcapio.topics import CYCLE, PLANT_STATE
+from plant_emulator.emulator import Emulator
+from plant_emulator.models import make_plant
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _rig_fault_slow(status: int) -> str | None:
+    """The rule as docs/daemon.md states it: fault, watchdog or SYNC-loss bit."""
+    watchdog = status & RigStatus.WATCHDOG_TRIPPED
+    lost = status & RigStatus.SYNC_LOST
+    if not (status & RigStatus.FAULT or watchdog or lost):
+        return None
+    names = [n for n, b in (("watchdog_tripped", watchdog), ("sync_lost", lost)) if b]
+    return f"rig fault while running ({', '.join(names) or 'fault bit'})"
+
+
+def test_rig_fault_of_every_status_byte() -> None:
+    for status in range(1 << len(RigStatus)):
+        assert _rig_fault(status) == _rig_fault_slow(status), status
+
+
+class _OneFrameBus:
+    def __init__(self, msg: can.Message | None):
+        self.msg = msg
+
+    def recv(self, timeout):
+        msg, self.msg = self.msg, None
+        return msg
+
+    def send(self, msg):
+        pass
+
+
+def test_the_measured_status_is_the_encoder_frames_status_bits() -> None:
+    proto = Protocol()
+    for bits in itertools.product((0, 1), repeat=len(STATUS_SIGNALS)):
+        values = {
+            "count": -5,
+            "rig_time_us": 321,
+            "seq": 7,
+            **dict(zip(STATUS_SIGNALS, bits, strict=True)),
+        }
+        link = HilRigLink(
+            _OneFrameBus(proto.message(ENCODER, values)), proto, on_event=lambda *a: None
+        )
+        m = link.read(7, lambda: 0.0)
+        want = 0
+        for flag in RigStatus:  # each flag from its own signal, by name
+            if values[flag.name.lower()]:
+                want |= flag
+        assert m is not None and (m.count, m.rig_time_us, m.status) == (-5, 321, int(want))
+
+
+def test_an_empty_poll_answers_none_and_pending_counts_frames() -> None:
+    a, b = in_process_pair("t")
+    assert b.pending() == 0 and b.recv(0.0) is None
+    a.send(Protocol().message(SYNC, {"seq": 3}))
+    a.send(Protocol().message(SYNC, {"seq": 4}))
+    assert b.pending() == 2 and a.pending() == 0
+    assert b.recv(0.0).data == Protocol().message(SYNC, {"seq": 3}).data
+    assert b.pending() == 1
+    a.shutdown()
+    b.shutdown()
+
+
+class _Batches(Sink):
+    """Every hand-off as it came: ("many", items) or ("one", item)."""
+
+    def __init__(self):
+        self.calls: list[tuple[str, list]] = []
+
+    def put(self, topic, record, log_time_ns=None):
+        self.calls.append(("one", [(topic, record, log_time_ns)]))
+        return True
+
+    def put_wait(self, topic, record, log_time_ns=None, timeout_s=None):
+        return self.put(topic, record, log_time_ns)
+
+    def put_many(self, items):
+        self.calls.append(("many", list(items)))
+        return True
+
+    def put_many_wait(self, items, timeout_s=None):
+        return self.put_many(items)
+
+    @property
+    def dropped(self):
+        return 0
+
+    def close(self):
+        return None
+
+
+def test_each_cycle_is_one_hand_off_with_its_plant_state() -> None:
+    cfg = load_config(ROOT / "configs" / "ma_hori_stable.yaml")
+    sink = _Batches()
+    res = run_sim(cfg, sink, duration_s=0.05).result
+    cycles = [items for kind, items in sink.calls if any(t == CYCLE for t, _, _ in items)]
+    assert len(cycles) == res.cycles
+    for items in cycles:
+        (cycle,) = [r for t, r, _ in items if t == CYCLE]
+        states = [(r, lt) for topic, r, lt in items if topic == PLANT_STATE]
+        assert len(states) == 1, "the plant state rides in its cycle's hand-off"
+        state, log_time = states[0]
+        assert state["seq"] == cycle["seq"] and log_time == cycle["t_deadline_ns"]
+    singles = [items[0][0] for kind, items in sink.calls if kind == "one"]
+    assert PLANT_STATE not in singles
+
+
+def test_the_in_process_rig_answers_as_handle_then_poll_would() -> None:
+    """Skipping ``poll`` after a handled frame changes no frame: the same run, with an
+    emulator fed the daemon's frames and polled after every one, answers the same."""
+    cfg = load_config(ROOT / "configs" / "ma_hori_stable.yaml")
+    proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
+    daemon_frames: list[tuple[float, can.Message]] = []
+    rig_frames: list[tuple[int, bytes]] = []
+    real_send, real_rig_send = InProcessRig.send, InProcessRig._rig_send
+
+    def send(self, msg, timeout=None):
+        daemon_frames.append((self._clock.now_s(), msg))
+        return real_send(self, msg, timeout)
+
+    def rig_send(self, msg):
+        rig_frames.append((msg.arbitration_id, bytes(msg.data)))
+        return real_rig_send(self, msg)
+
+    InProcessRig.send, InProcessRig._rig_send = send, rig_send
+    try:
+        run_sim(cfg, None, duration_s=0.3)
+    finally:
+        InProcessRig.send, InProcessRig._rig_send = real_send, real_rig_send
+    clock = SimulatedClock()
+    emu = Emulator(
+        check_sim_config(cfg),
+        make_plant(cfg.rig, cfg.encoder, seed=0),
+        clock=clock.now_s,
+        protocol=proto,
+    )
+    ref = [(m.arbitration_id, bytes(m.data)) for m in emu.start(0.0)]  # the boot heartbeat
+    boot = len(ref)
+    dec = FrameDecoder(proto, RIG_RX)
+    for now, msg in daemon_frames:
+        assert dec.decode(msg) is not None
+        ref += [(m.arbitration_id, bytes(m.data)) for m in emu.handle(msg, now)]
+        ref += [(m.arbitration_id, bytes(m.data)) for m in emu.poll(now)]
+    assert boot >= 1 and ref == rig_frames
+    assert {i for i, _ in rig_frames} <= {proto.ids[n] for n in DAEMON_RX}
