@@ -157,6 +157,8 @@ class Emulator:
                 f"the daemon unwraps it at drivers.encoder.RIG_TIME_WRAP_US = {RIG_TIME_WRAP_US}"
             )
         self._lockstep = settings.plant_clock == "lockstep"
+        self._period_s = settings.period_s
+        self._command_delay_s = settings.command_delay_s
         self._immediate = settings.cycle_mode == "immediate"
         # whole periods one SYNC may advance the lockstep plant (>= 1: a step is never cut)
         self._max_catch_up_ticks = max(
@@ -300,7 +302,7 @@ class Emulator:
         self._last_seq = seq
         self._ticks += delta
         if self._lockstep:
-            self._t_sync = self._ticks * self.settings.period_s
+            self._t_sync = self._ticks * self._period_s
             self._advance_to(self._t_sync)
         else:
             self._t_sync = self._realtime_now(now)
@@ -378,7 +380,7 @@ class Emulator:
         if self.fault:
             return out
         if self._lockstep:
-            t_act = max(self._t_sync + self.settings.command_delay_s, self._t)
+            t_act = max(self._t_sync + self._command_delay_s, self._t)
             self._schedule.append((t_act, u))
         elif self._immediate:
             self._advance_to(self._realtime_now(now))

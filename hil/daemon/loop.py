@@ -397,22 +397,24 @@ class ControlLoop:
         return skipped
 
     def _cycle(self, t0: int, n: int, skipped: int) -> None:
-        """One cycle: read -> update -> write, then the record."""
-        clock, perf = self.clock, time.perf_counter_ns
+        """One cycle: read -> update -> write, then the record (hot: locals, no calls that
+        would find nothing to do)."""
+        clock, perf, rig = self.clock, time.perf_counter_ns, self.rig
         deadline = t0 + n * self.period_ns
         self._log_time = deadline if self.lockstep else None
         wake = clock.sleep_until(deadline)
         c0 = perf()
         # read
-        self.rig.drain()
+        rig.drain()
         self._last_n = n  # before SYNC(n): a raise after it reached the rig must stop cycle n
-        self.rig.start_cycle(n)
+        rig.start_cycle(n)
         t_sync = clock.now_ns()
         m = self._read_measurement(n, t_sync)
         t_enc = clock.now_ns() if m is not None else None
-        if self.rig.reports:
+        if rig.reports:
             self._rig_reports()
-        if self._bus_stats is not None and self._bus_stats.get("error_passive", 0) != self._passive:
+        bus_stats = self._bus_stats
+        if bus_stats is not None and bus_stats.get("error_passive", 0) != self._passive:
             self._bus_error_passive()
         if self.desk is not None and self.desk.pending:
             self.desk.apply(self, n)
@@ -422,14 +424,16 @@ class ControlLoop:
         k0 = perf()
         step = self.supervisor.step(n, m, skipped=skipped, setpoint=sp, now_s=self._health_now())
         compute_us = (perf() - k0) * 1e-3
-        self._events(step.events)
+        if step.events:
+            self._events(step.events)
         # write
-        cmd = step.command
-        self.rig.command(n, OFF if self.dry_run else cmd)
-        self._last_cmd = (n, CommandMode.OFF if self.dry_run else cmd.mode)
+        cmd = OFF if self.dry_run else step.command
+        rig.command(n, cmd)
+        self._last_cmd = (n, cmd.mode)
         t_cmd = clock.now_ns()
         c1 = perf()
-        self._heartbeat(t_cmd)
+        if t_cmd >= self._next_hb_ns:
+            self._heartbeat(t_cmd)
         if step.state is not self._last_state:
             self._state_changed(step.state)
         if self.notifier is not None:
@@ -439,13 +443,8 @@ class ControlLoop:
         self.jitter.add(lateness_us, cycle_us)
         self._trace(n, t_s, reference, step)
         timing = (deadline, wake, t_sync, t_enc, t_cmd, compute_us, lateness_us, cycle_us)
-        self._batch.append(
-            (
-                CYCLE,
-                self._cycle_record(n, t_s, reference, sp, step, skipped, timing),
-                self._log_time,
-            )
-        )
+        record = self._cycle_record(n, t_s, reference, sp, step, skipped, timing)
+        self._batch.append((CYCLE, record, self._log_time))
         self._hand_off()
         if self.result.cycles % self._stats_every == 0:
             self._once_a_second(n)
