@@ -10,6 +10,10 @@ answers inside ``send`` here (on a rig it is another node), so its time inside t
 out. The two timing wrappers' own cost (about 0.5 us a cycle) stays in: the figure is an
 upper bound of the path's cost.
 
+The config is the shipped one with the missed-cycle FAULT and the rig's watchdogs moved
+far out (a loaded host overruns; a run that faults measures nothing); a run that still
+ends early is followed by another until the cycles are collected.
+
 The parent runs the worker on a pristine copy of ``main`` and on this tree, alternately
 (``--rounds`` rounds of ``--seconds`` s each: 1 000 cycles a second), and prints p50 / p99 /
 max of both with the load average. Target (issue 12): p99 <= 50 us on a quiet core.
@@ -24,8 +28,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-from bench.bench_cycle_parts import _base_tree, _load, _run_worker
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = "ma_hori_stable"
@@ -46,7 +48,7 @@ def worker(seconds: float) -> dict:
     from hil.mcapio import open_sink
 
     tree = Path(os.environ.get("HIL_BENCH_TREE", ROOT))
-    cfg = load_config(tree / "configs" / f"{CONFIG}.yaml")
+    cfg = _tolerant(load_config(tree / "configs" / f"{CONFIG}.yaml"))
     pc = time.perf_counter_ns
     window = [False]
     rig_ns: list[int] = []
@@ -74,31 +76,51 @@ def worker(seconds: float) -> dict:
         return None
 
     ControlLoop._cycle, HilRigLink.command, ir.InProcessRig._pump = cycle, command, pump
+    own, late, rigs, ends, overruns, skipped = [], [], [], [], 0, 0
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            sink = open_sink(tmp, cfg.logging, run_name="bench-rt")
-            try:
-                res = ir.run_sim(cfg, sink, duration_s=seconds, wall_clock=True).result
-            finally:
-                sink.close()
+            while len(own) < seconds / cfg.timing.period_s:  # a run that faults: another one
+                rig_ns.clear()
+                sink = open_sink(tmp, cfg.logging, run_name="bench-rt")
+                try:
+                    res = ir.run_sim(cfg, sink, duration_s=seconds, wall_clock=True).result
+                finally:
+                    sink.close()
+                cycle_us = np.frombuffer(res.cycle_us, dtype=np.float64)
+                rig_us = np.asarray(rig_ns[: len(cycle_us)], dtype=float) / 1e3
+                own += (cycle_us - rig_us).tolist()
+                rigs += rig_us.tolist()
+                late += np.frombuffer(res.lateness_us, dtype=np.float64).tolist()
+                ends.append(f"{res.state} {res.reason}".strip())
+                overruns += res.overruns
+                skipped += res.skipped_cycles
     finally:
         ControlLoop._cycle, HilRigLink.command, ir.InProcessRig._pump = (
             real_cycle,
             real_command,
             real_pump,
         )
-    cycle_us = np.frombuffer(res.cycle_us, dtype=np.float64)
-    rig_us = np.asarray(rig_ns[: len(cycle_us)], dtype=float) / 1e3
-    own = cycle_us - rig_us
-    late = np.frombuffer(res.lateness_us, dtype=np.float64)
     return {
         "tree": str(Path(hil.__file__).resolve().parent.parent),
-        "own_us": own.tolist(),
-        "rig_us_median": float(np.median(rig_us)),
-        "lateness_us": late.tolist(),
-        "overruns": res.overruns,
-        "skipped": res.skipped_cycles,
+        "own_us": own,
+        "rig_us_median": float(np.median(rigs)),
+        "lateness_us": late,
+        "overruns": overruns,
+        "skipped": skipped,
+        "ends": ends,
     }
+
+
+def _tolerant(cfg):
+    """``cfg`` with the missed-cycle FAULT and the rig's watchdogs far out: on a loaded
+    host the loop overruns, and a run that faults after 10 cycles measures nothing."""
+    from hil.config import config_to_dict, parse_config
+
+    d = config_to_dict(cfg)
+    d["timing"]["max_missed_cycles"] = 100_000
+    d["rig"]["watchdog_s"] = d["rig"]["sync_timeout_s"] = 60.0
+    d["operation"]["rig_heartbeat_timeout_s"] = None
+    return parse_config(d)
 
 
 def _pcts(samples) -> str:
@@ -110,6 +132,8 @@ def _pcts(samples) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
+    # here, not at the top: the worker runs this file against a tree without these helpers
+    from bench.bench_cycle_parts import _base_tree, _load, _run_worker
     from bench.harness import format_machine
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -143,7 +167,8 @@ def main(argv: list[str] | None = None) -> None:
         print(
             f"{which}: emulator inside the window, median {rs[0]['rig_us_median']:.1f} us "
             f"(taken out); overruns {sum(r['overruns'] for r in rs)}, "
-            f"skipped {sum(r['skipped'] for r in rs)}"
+            f"skipped {sum(r['skipped'] for r in rs)}; runs ended: "
+            f"{sorted({e for r in rs for e in r['ends']})}"
         )
     print(f"target: p99 <= {TARGET_P99_US:g} us on a quiet core")
 
