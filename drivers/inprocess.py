@@ -52,7 +52,7 @@ class InProcessBus(can.BusABC):
             msg.is_error_frame,
             self._channel,
             msg.dlc,
-            bytes(msg.data),
+            bytearray(msg.data),  # the copy; can.Message keeps a bytearray as it is
             msg.is_fd,
             True,
             msg.bitrate_switch,

@@ -362,7 +362,8 @@ class Supervisor:
         if self._pending:
             events.extend(self._pending)
             self._pending.clear()
-        held = (self._speed_rad_s, bool(self._held.status & _DRIVE_SATURATED))
+        # the sample held over skipped deadlines (only they use it: none skipped, no tuple)
+        held = (self._speed_rad_s, bool(self._held.status & _DRIVE_SATURATED)) if skipped else None
         gap = self._measure(n, measurement, skipped, events)
         if self.state is not State.FAULT:
             self._health(gap, measurement, now_s, events)
@@ -493,7 +494,7 @@ class Supervisor:
         self,
         out: CycleStep,
         skipped: int,
-        held: tuple[float, bool],
+        held: tuple[float, bool] | None,
         setpoint: float,
         events: list[tuple[str, str]],
     ) -> None:
@@ -504,9 +505,10 @@ class Supervisor:
             self._enter(State.FAULT, why, events)
             return
         ctrl = self.controller
-        held_speed, held_sat = held
-        for _ in range(skipped):  # keep the operators' grid uniform
-            ctrl.step(setpoint, held_speed, drive_saturated=held_sat)
+        if held is not None:
+            held_speed, held_sat = held
+            for _ in range(skipped):  # keep the operators' grid uniform
+                ctrl.step(setpoint, held_speed, drive_saturated=held_sat)
         u = ctrl.step(setpoint, out.speed_rad_s, drive_saturated=out.drive_saturated)
         raw = u.u_unlimited
         clamped = self.upper if raw > self.upper else (self.lower if raw < self.lower else raw)

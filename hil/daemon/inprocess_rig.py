@@ -16,6 +16,7 @@ process would trip on a pause of the simulation (a GC, a slow disk) and make run
 from __future__ import annotations
 
 import contextlib
+import math
 import uuid
 from array import array
 from collections.abc import Callable
@@ -169,7 +170,7 @@ def run_sim(
     add = [lambda topic, rec, t: sink.put_wait(topic, rec, t, 1.0)]
 
     def on_state(rec: dict) -> None:
-        true_speed.append(rec.get("motor_speed_rad_s", float("nan")))
+        true_speed.append(rec.get("motor_speed_rad_s", math.nan))
         t = None if wall_clock else round(rec["plant_time_s"] * 1e9)  # the file's time base
         add[0](PLANT_STATE, rec, t)
 
