@@ -54,7 +54,7 @@ BUDGET_US = {
     "record build": 4.0,
     "loop rest": None,
     "loop rest + supervisor": 4.5,
-    "whole cycle, to the sink": 16.0,
+    "whole cycle, to the sink": 20.0,  # the sum of the part budgets above
     "hand-off (MCAP sink)": None,
     "whole cycle, MCAP sink": 20.0,
 }
