@@ -41,8 +41,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = "ma_hori_stable"
-SIM_S = 2.0
-ROUNDS = 3
+SIM_S = 1.0
+ROUNDS = 4
 
 #: issue 12's budget per part (us); None: no budget of its own
 BUDGET_US = {
