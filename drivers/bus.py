@@ -428,6 +428,7 @@ def bitrate_in_effect(
 
 #: frames a single recv skips (foreign, error) before it returns None to its caller
 MAX_SKIPPED_PER_RECV = 10_000
+STANDARD_ID_MASK = 0x7FF  # an 11-bit identifier
 
 
 def _is_socketcan(bus: can.BusABC) -> bool:
@@ -460,6 +461,13 @@ class RigBus:
         self._sock: socket.socket | None = None
         self._filters = tuple(
             (f["can_id"], f["can_mask"], f.get("extended")) for f in can_filters or ()
+        )
+        # the daemon's filters are exact standard ids: then _ours is one set lookup
+        exact = all(m == STANDARD_ID_MASK and e is False for _, m, e in self._filters)
+        self._exact_ids = (
+            frozenset(c & STANDARD_ID_MASK for c, _, _ in self._filters)
+            if self._filters and exact
+            else None
         )
         if can_filters is not None and _is_socketcan(bus):
             bus.set_filters(can_filters)  # in the kernel; elsewhere here (see recv)
@@ -503,7 +511,7 @@ class RigBus:
         and the frames queued behind them are still read: a poll (``timeout`` 0) returns
         None only once the queue is empty, so foreign traffic never hides our frame.
         """
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = None if not timeout else time.monotonic() + timeout  # a poll stays one
         remaining = timeout
         for _ in range(MAX_SKIPPED_PER_RECV):
             msg = self._recv_one(remaining)
@@ -525,6 +533,8 @@ class RigBus:
         if not self._filters:
             return True
         ident, extended = msg.arbitration_id, msg.is_extended_id
+        if self._exact_ids is not None:
+            return not extended and (ident & STANDARD_ID_MASK) in self._exact_ids
         return any(
             (ident & mask) == (can_id & mask) and (ext is None or ext == extended)
             for can_id, mask, ext in self._filters
@@ -557,7 +567,7 @@ class RigBus:
         return can.Message(
             timestamp=timestamp,
             channel=getattr(self.bus, "channel", None),
-            arbitration_id=can_id & (0x1FFFFFFF if extended else 0x7FF),
+            arbitration_id=can_id & (0x1FFFFFFF if extended else STANDARD_ID_MASK),
             is_extended_id=extended,
             is_remote_frame=bool(can_id & 0x40000000),
             is_error_frame=bool(can_id & 0x20000000),

@@ -79,6 +79,56 @@ def test_data_frames_pass_filters_and_are_counted() -> None:
 
 
 @pytest.mark.parametrize(
+    "filters",
+    [
+        PROTO.filters(RIG_RX),  # exact standard ids: the one-set-lookup path
+        [
+            {"can_id": 0x100, "can_mask": 0x700},
+            {"can_id": 0x1ABCDE, "can_mask": 0x1FFFFFFF, "extended": True},
+        ],
+    ],
+    ids=["exact-standard", "masked-and-extended"],
+)
+def test_software_filters_pass_what_python_cans_own_filters_pass(filters) -> None:
+    """RigBus filters in software off SocketCAN; whatever path it takes, a random stream of
+    standard and extended frames (ids chosen to hit the filters' ids, their extended twins,
+    masked neighbours and the rest) passes exactly as through python-can's own filters
+    (read with a timeout: python-can's own poll stops at the first frame its filters reject)."""
+    import random
+
+    rng = random.Random(7)
+    targets = [f["can_id"] for f in filters]
+    frames = []
+    for _ in range(3000):
+        extended = rng.random() < 0.3
+        ident = rng.choice(
+            [
+                rng.choice(targets),
+                rng.choice(targets) ^ rng.randrange(1, 0x800),
+                rng.randrange(0x800),
+            ]
+        )
+        ident &= 0x1FFFFFFF if extended else 0x7FF
+        frames.append(can.Message(arbitration_id=ident, is_extended_id=extended, data=b"\x01"))
+    chan = _channel()
+    peer = can.Bus(interface="virtual", channel=chan)
+    rig = RigBus(can.Bus(interface="virtual", channel=chan), can_filters=filters)
+    reference = can.Bus(interface="virtual", channel=chan, can_filters=filters)
+    try:
+        for f in frames:
+            peer.send(f)
+        got = [(m.arbitration_id, m.is_extended_id) for m in iter(lambda: rig.recv(0.0), None)]
+        want = [
+            (m.arbitration_id, m.is_extended_id) for m in iter(lambda: reference.recv(0.5), None)
+        ]
+        assert got == want and 0 < len(want) < len(frames)
+        assert rig.stats["rx"] == len(want) and rig.stats["foreign"] == len(frames) - len(want)
+    finally:
+        for b in (rig, peer, reference):
+            b.shutdown()
+
+
+@pytest.mark.parametrize(
     "cls,data,kinds",
     [
         (busmod.CAN_ERR_BUSOFF, bytes(8), ["bus_off"]),
