@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, str] = {
     "log": "MCAP log tools: info, recover, export (CSV)",
     "identify": "identify the plant: step/chirp/PRBS excitation, first-order and resonance fits",
     "commission": "commissioning checks: sign, counts/rev, encoder noise, the rig's watchdog",
+    "sweep": "run a grid or random set of configs through the hil sim path, in parallel",
 }
 
 
