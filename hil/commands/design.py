@@ -27,8 +27,9 @@ from hil.control.design import (
     kessler_pi,
 )
 from hil.control.fopi import compare_realisations
+from hil.schema import ConfigError
 
-HELP = "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14)"
+HELP = "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14), search"
 DESCRIPTION = """\
 Controller design from the papers (corrected forms, see docs/papers.md):
 
@@ -215,6 +216,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=JSON_HELP + " (dc_gain null: infinite); a non-finite error is status 2",
     )
     ap.set_defaults(_run=run_approx)
+    _add_search(sub)
     c = sub.add_parser("cdm", help="CDM PID of Ma & Hori eq. (14) on the two-inertia model")
     for name in ("jm", "jg", "jl"):
         c.add_argument(
@@ -231,6 +233,96 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     c.add_argument("--json", action="store_true", help=JSON_HELP)
     c.set_defaults(_run=run_cdm)
+
+
+def _add_search(sub) -> None:
+    s = sub.add_parser(
+        "search",
+        help="search controller parameters on the sampled loop (hil sim path) under constraints",
+        description="Latin-hypercube candidates over --param ranges (the config's own values "
+        "first), each run through the hil sim path (real controller, plant, period, delay, "
+        "encoder quantisation, saturation) and given the linearised sampled loop's margins; "
+        "prints the best (feasible first, by --objective). Constraints: --constraint NAME=BOUND, "
+        "NAME one of phase_margin_deg, gain_margin_db (minimums), ms, overshoot_pct, "
+        "settling_5pct_s, settling_2pct_s, ripple_pp_rad_s, steady_state_error, "
+        "saturation_share (maximums). Python API: hil.sweep.search.search.",
+    )
+    s.add_argument("config", help="YAML experiment config or a shipped name")
+    s.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="PATH=LO:HI",
+        help="a range to search (repeat)",
+    )
+    s.add_argument(
+        "--constraint",
+        action="append",
+        default=[],
+        metavar="NAME=BOUND",
+        help="a constraint (repeat)",
+    )
+    s.add_argument("--samples", type=_count("--samples", "samples", 1, 100_000), default=32)
+    s.add_argument("--seed", type=_count("--seed", "seed", 0, 2**31), default=0)
+    s.add_argument("--top", type=_count("--top", "top", 1, 1000), default=5)
+    s.add_argument(
+        "--objective", default="iae", help="the metric ranked on, smaller first (default iae)"
+    )
+    s.add_argument(
+        "--duration", type=_number("--duration", "duration", gt=0, unit="s"), metavar="S"
+    )
+    s.add_argument("--workers", type=_count("--workers", "workers", 1, 1024))
+    s.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler")
+    s.add_argument("--json", action="store_true", help=JSON_HELP)
+    s.set_defaults(_run=run_search)
+
+
+def _pairs(items: list[str], option: str, split_range: bool) -> dict:
+    out = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[key] = tuple(float(x) for x in val.split(":")) if split_range else float(val)
+            if split_range and len(out[key]) != 2:
+                raise ValueError
+        except ValueError:
+            form = "PATH=LO:HI" if split_range else "NAME=BOUND"
+            raise ConfigError(option, item, f"must be {form} with numbers") from None
+    return out
+
+
+def run_search(args: argparse.Namespace) -> int:
+    from hil.commands.sweep import progress_printer
+    from hil.sweep.search import search
+
+    cands = search(
+        args.config,
+        _pairs(args.param, "--param", True),
+        _pairs(args.constraint, "--constraint", False),
+        samples=args.samples,
+        seed=args.seed,
+        top=args.top,
+        duration_s=args.duration,
+        objective=args.objective,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        on_progress=progress_printer(10, args.json),
+    )
+    if args.json:
+        _dump([c.as_dict() for c in cands])
+        return 0
+    for i, c in enumerate(cands):
+        tag = (
+            "feasible"
+            if c.feasible
+            else ("error: " + c.error if c.error else "misses " + "; ".join(c.violations))
+        )
+        params = ", ".join(f"{k} = {v:.6g}" for k, v in c.params.items())
+        mets = ", ".join(f"{k} {v:.4g}" for k, v in c.metrics.items() if isinstance(v, float))
+        print(f"{i + 1}. {params}{' (the config itself)' if c.is_base else ''}: {tag}\n   {mets}")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:  # pragma: no cover - subcommands set _run
