@@ -164,4 +164,7 @@ def test_realisation_table_gl_error_shrinks_with_memory() -> None:
     # error shrinks with L, but slowly (truncation ~ (L w T)^-0.05); measured 77 -> 62 deg
     e1, e10 = gl_err(1000), gl_err(10_000)
     assert e1.max_phase_deg > e10.max_phase_deg + 10.0
-    assert e1.max_mag_db > e10.max_mag_db
+    # the magnitude peak is the first dip of the truncation ripple, at w = 2 pi / (L T): its
+    # depth depends on L w T only, so both memories give the same peak (18.70 dB), found by
+    # refinement (hil.control.fopi.peak_error); a coarse grid saw a spurious ordering
+    assert math.isclose(e1.max_mag_db, e10.max_mag_db, abs_tol=1e-3)

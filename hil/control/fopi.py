@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from hil.control import approx
 from hil.control.base import IntegralLaw
 from hil.control.fractional import ConstantCostOperator, GLOperator
@@ -151,6 +153,70 @@ def make_fopi(
     return FopiDirectLaw(kp, ki, op)
 
 
+#: frequencies per ripple period of an FIR realisation's error (its response is a
+#: trigonometric polynomial in w T: a ripple of period 2 pi / (N T) for N taps); the grid
+#: only brackets each ripple's peak, refinement finds it
+FIR_POINTS_PER_RIPPLE = 8
+#: local maxima of the sampled error refined per realisation (the largest first)
+REFINED_PEAKS = 24
+
+
+def _error_db_deg(a: float, h: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|magnitude error| (dB) and |phase error| (deg) of ``h`` against (j w)^a."""
+    ratio = h / approx.exact_response(a, w)
+    return np.abs(20 * np.log10(np.abs(ratio))), np.abs(np.degrees(np.angle(ratio)))
+
+
+def _refine_peaks(a: float, response, w: np.ndarray, err: np.ndarray, pick) -> list[float]:
+    """Frequencies of the error's peaks: each of the largest local maxima of ``err`` on the
+    grid ``w`` refined by a bounded scalar search between its neighbours (``pick`` selects
+    the magnitude or the phase error of :func:`_error_db_deg`)."""
+    from scipy.optimize import minimize_scalar
+
+    n = w.size
+    left = np.r_[-np.inf, err[:-1]]
+    right = np.r_[err[1:], -np.inf]
+    peaks = np.nonzero((err >= left) & (err >= right))[0]
+    peaks = peaks[np.argsort(err[peaks])[::-1][:REFINED_PEAKS]]
+    out = []
+    for i in peaks:
+        lo, hi = w[max(i - 1, 0)], w[min(i + 1, n - 1)]
+        if hi <= lo:
+            continue
+
+        def neg(x: float) -> float:
+            x_arr = np.array([x])
+            return -float(pick(_error_db_deg(a, response(x_arr), x_arr))[0])
+
+        res = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-9 * hi})
+        out.append(float(res.x))
+    return out
+
+
+def peak_error(
+    a: float, response, band: tuple[float, float], grid: np.ndarray, dc_gain: float
+) -> approx.ApproxError:
+    """The error of ``response(w)`` against (j w)^a over ``band``, its peaks found by
+    refinement: the grid's local maxima (magnitude and phase) searched between their
+    neighbours, so a ripple finer than the grid is not missed between two samples."""
+    wb, wh = band
+    w = np.unique(np.clip(np.r_[wb, grid, wh], wb, wh))
+    h = response(w)
+    mag, ph = _error_db_deg(a, h, w)
+    extra = _refine_peaks(a, response, w, mag, lambda e: e[0])
+    extra += _refine_peaks(a, response, w, ph, lambda e: e[1])
+    w_all = np.unique(np.r_[w, extra])
+    return approx.approximation_error(a, response(w_all), w_all, dc_gain)
+
+
+def fir_grid(h: np.ndarray, band: tuple[float, float], period: float, n_freq: int) -> np.ndarray:
+    """A grid over ``band`` fine enough for an FIR response of ``h``: :data:`FIR_POINTS_PER_RIPPLE`
+    points per ripple period 2 pi / (N T), plus ``n_freq`` log-spaced points."""
+    wb, wh = band
+    step = 2 * math.pi / (h.size * period) / FIR_POINTS_PER_RIPPLE
+    return np.r_[approx.band_grid(wb, wh, n_freq), np.arange(wb, wh, step)]
+
+
 def compare_realisations(
     a: float,
     period: float,
@@ -161,7 +227,8 @@ def compare_realisations(
     prewarp: float | None = None,
     n_freq: int = 200,
 ) -> list[tuple[str, approx.ApproxError]]:
-    """The error of every realisation of s^a against (j w)^a over ``band``.
+    """The error of every realisation of s^a against (j w)^a over ``band``, peaks refined
+    (:func:`peak_error`: a fixed grid misses the GL ripple's peaks).
 
     Continuous CRONE/Oustaloup, their Tustin and ZOH discretisations at period T, GL with
     memory L and its constant-cost form (the last two from their impulse responses).
@@ -175,20 +242,42 @@ def compare_realisations(
     rows: list[tuple[str, approx.ApproxError]] = []
     for kind, make, n in (("crone1", approx.crone1, order), ("oustaloup", approx.oustaloup, order)):
         g = make(a, wb, wh, n)
-        rows.append(
-            (f"{kind} n={n} continuous", approx.approximation_error(a, g.response(w), w, g.dc_gain))
-        )
+        rows.append((f"{kind} n={n} continuous", peak_error(a, g.response, band, w, g.dc_gain)))
         for method in ("tustin", "zoh"):
             sos = approx.discretise(g, period, method, prewarp if method == "tustin" else None)
             f = approx.SosFilter(sos)
-            h = approx.sos_response(sos, w, period)
             rows.append(
-                (f"{kind} n={n} {method}", approx.approximation_error(a, h, w, f.primed_gain))
+                (
+                    f"{kind} n={n} {method}",
+                    peak_error(
+                        a,
+                        lambda x, s=sos: approx.sos_response(s, x, period),
+                        band,
+                        w,
+                        f.primed_gain,
+                    ),
+                )
             )
     for name, op in (
         (f"gl L/T={memory}", GLOperator(a, period, memory)),
         (f"constant_cost L/T={memory}", ConstantCostOperator(a, period, memory)),
     ):
-        h = approx.fir_response(approx.impulse_response(op, memory + 1), w, period)
-        rows.append((name, approx.approximation_error(a, h, w, op.primed_gain)))
+        h = approx.impulse_response(op, memory + 1)
+        grid = fir_grid(h, band, period, n_freq)
+        rows.append(
+            (
+                name,
+                peak_error(
+                    a, lambda x, h=h: _fir_chunked(h, x, period), band, grid, op.primed_gain
+                ),
+            )
+        )
     return rows
+
+
+def _fir_chunked(h: np.ndarray, w: np.ndarray, period: float) -> np.ndarray:
+    """:func:`approx.fir_response` in chunks of frequencies (bounded memory for long kernels)."""
+    chunk = max(1, (1 << 22) // max(h.size, 1))
+    return np.concatenate(
+        [approx.fir_response(h, w[i : i + chunk], period) for i in range(0, w.size, chunk)]
+    )
