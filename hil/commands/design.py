@@ -245,7 +245,8 @@ def _add_search(sub) -> None:
         "prints the best (feasible first, by --objective). Constraints: --constraint NAME=BOUND, "
         "NAME one of phase_margin_deg, gain_margin_db (minimums), ms, overshoot_pct, "
         "settling_5pct_s, settling_2pct_s, ripple_pp_rad_s, steady_state_error, "
-        "saturation_share (maximums). Python API: hil.sweep.search.search.",
+        "saturation_share, spectral_radius (maximums; spectral_radius < 1: the linearised "
+        "loop is stable). Python API: hil.sweep.search.search.",
     )
     s.add_argument("config", help="YAML experiment config or a shipped name")
     s.add_argument(
@@ -265,6 +266,12 @@ def _add_search(sub) -> None:
     s.add_argument("--samples", type=_count("--samples", "samples", 1, 100_000), default=32)
     s.add_argument("--seed", type=_count("--seed", "seed", 0, 2**31), default=0)
     s.add_argument("--top", type=_count("--top", "top", 1, 1000), default=5)
+    s.add_argument(
+        "--rounds",
+        type=_count("--rounds", "rounds", 0, 10),
+        default=1,
+        help="refinement rounds around the best so far (default 1)",
+    )
     s.add_argument(
         "--objective", default="iae", help="the metric ranked on, smaller first (default iae)"
     )
@@ -306,6 +313,7 @@ def run_search(args: argparse.Namespace) -> int:
         top=args.top,
         duration_s=args.duration,
         objective=args.objective,
+        rounds=args.rounds,
         workers=args.workers,
         scheduler=args.scheduler,
         on_progress=progress_printer(10, args.json),

@@ -86,6 +86,22 @@ def _ripple(t: np.ndarray, y: np.ndarray, steps) -> float:
     return worst
 
 
+def margin_metrics(cfg, metrics) -> dict:
+    """The model's margins asked for in ``metrics`` (None each, with ``margins_error``, when
+    the model has none: a delay beyond T, a controller whose response never settles)."""
+    from hil.sweep.margins import margins
+    from hil.sweep.spec import MARGIN_METRICS
+
+    want = [m for m in metrics if m in MARGIN_METRICS]
+    if not want:
+        return {}
+    try:
+        m = margins(cfg).as_dict()
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return {**dict.fromkeys(want), "margins_error": str(exc)}
+    return {k: m[k] for k in want}
+
+
 def metrics_of(cfg, result, true_speed, metrics, *, use_true: bool) -> dict:
     """The named metrics of one run (:data:`hil.sweep.spec.METRICS`), from
     :func:`hil.metrics.step_summaries`: one definition of every step metric."""
@@ -108,7 +124,7 @@ def metrics_of(cfg, result, true_speed, metrics, *, use_true: bool) -> dict:
         "ripple_pp_rad_s": lambda: _ripple(t, y, steps_cfg),
         "saturation_share": lambda: float(np.mean(sat != 0)) if sat.size else 0.0,
     }
-    return {m: table[m]() for m in metrics}
+    return {m: table[m]() for m in metrics if m in table}
 
 
 def evaluate_point(
@@ -134,6 +150,7 @@ def evaluate_point(
     try:
         sim = run_sim(cfg, seed=seed)
         row.update(metrics_of(cfg, sim.result, sim.true_speed, metrics, use_true=use_true))
+        row.update(margin_metrics(cfg, metrics))
         row["state"] = sim.result.state
         if sim.result.state not in ("finished", "stopped"):
             row["error"] = sim.result.reason or sim.result.state

@@ -12,18 +12,23 @@ default, smaller first), the others after them by how far they miss.
 Python API::
 
     search(config, space, constraints, *, samples=32, seed=0, top=5, duration_s=None,
-           objective="iae", workers=None, scheduler=None, on_progress=None) -> list[Candidate]
+           objective="iae", rounds=1, workers=None, scheduler=None, on_progress=None)
+           -> list[Candidate]
+
+``rounds``: after the first draw, each round draws ``samples // 2`` more candidates in a box
+around the best so far, :data:`REFINE_SHRINK` (0.3, 0.09, ...) of each range wide.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from hil.schema import ConfigError
-from hil.sweep.spec import METRICS
+from hil.sweep.spec import MARGIN_METRICS, METRICS
 
 #: constraint name -> (the value it bounds, "min" or "max")
 CONSTRAINTS: dict[str, tuple[str, str]] = {
@@ -36,7 +41,10 @@ CONSTRAINTS: dict[str, tuple[str, str]] = {
     "ripple_pp_rad_s": ("ripple_pp_rad_s", "max"),
     "steady_state_error": ("steady_state_error", "max"),
     "saturation_share": ("saturation_share", "max"),
+    "spectral_radius": ("spectral_radius", "max"),
 }
+#: each refinement round searches a box this fraction (per round) of the ranges, around the best
+REFINE_SHRINK = 0.3
 TIME_METRICS = ("overshoot_pct", "settling_5pct_s", "settling_2pct_s", "ripple_pp_rad_s", "iae")
 
 
@@ -103,20 +111,6 @@ def _violations(values: dict, constraints: dict) -> list[str]:
     return out
 
 
-def _margins_of(base: dict, params: dict, duration_s) -> dict:
-    from hil.sweep.evaluate import point_config
-    from hil.sweep.margins import margins
-
-    m = margins(point_config(base, params, duration_s))
-    return {
-        "phase_margin_deg": m.phase_margin_deg,
-        "gain_margin_db": m.gain_margin_db,
-        "ms": m.ms,
-        "linear_stable": m.stable,
-        "spectral_radius": m.spectral_radius,
-    }
-
-
 def search(
     config,
     space: Mapping[str, tuple[float, float]],
@@ -127,6 +121,7 @@ def search(
     top: int = 5,
     duration_s: float | None = None,
     objective: str = "iae",
+    rounds: int = 1,
     workers: int | None = None,
     scheduler=None,
     on_progress=None,
@@ -135,47 +130,75 @@ def search(
     values among those evaluated (flagged ``is_base``), so "none better exists in the
     ranges" shows as the base ranking first."""
     from hil.sweep import base_mapping
-    from hil.sweep.runner import RunOptions, run_points
+    from hil.sweep.runner import RunOptions
 
     if objective not in METRICS:
         raise ConfigError("--objective", objective, f"must be one of {', '.join(METRICS)}")
     _, base = base_mapping(str(config))
     space = check_space(space, base)
     constraints = check_constraints(constraints)
+    named = [k for k in constraints if k in METRICS]
+    metrics = tuple(dict.fromkeys((*TIME_METRICS, *MARGIN_METRICS, objective, *named)))
+    run = functools.partial(
+        _evaluate,
+        base,
+        RunOptions(duration_s, metrics),
+        constraints,
+        workers=workers,
+        scheduler=scheduler,
+        on_progress=on_progress,
+    )
+    points = [_own_values(base, space), *latin_hypercube(space, samples, seed)]
+    cands = run(points, first_is_base=True)
+    for r in range(rounds):
+        best = min(cands, key=_rank(objective))
+        box = _shrunk(space, best.params, REFINE_SHRINK ** (r + 1))
+        cands += run(latin_hypercube(box, max(2, samples // 2), seed + 1 + r))
+    cands.sort(key=_rank(objective))
+    return cands[:top]
+
+
+def _own_values(base: dict, space: dict) -> dict:
     own = {}
     for path in space:
         node = base
         for p in path.split("."):
             node = node[p]
         own[path] = node
-    points = [own, *latin_hypercube(space, samples, seed)]
-    metrics = tuple(
-        dict.fromkeys((*TIME_METRICS, objective, *[k for k in constraints if k in METRICS]))
-    )
-    rows = run_points(
-        base,
-        points,
-        RunOptions(duration_s, metrics),
-        workers=workers,
-        scheduler=scheduler,
-        on_progress=on_progress,
-    )
+    return own
+
+
+def _shrunk(space: dict, centre: dict, fraction: float) -> dict:
+    """A box ``fraction`` of each range wide around ``centre``, clipped to the range."""
+    out = {}
+    for path, (lo, hi) in space.items():
+        half = 0.5 * fraction * (hi - lo)
+        c = min(max(float(centre[path]), lo), hi)
+        out[path] = (max(lo, c - half), min(hi, c + half))
+    return out
+
+
+def _evaluate(base, opts, constraints, points, *, first_is_base=False, **run_kw) -> list:
+    from hil.sweep.runner import run_points
+
     cands = []
-    for row in rows:
-        c = Candidate(row["params"], {m: row.get(m) for m in metrics}, is_base=row["index"] == 0)
+    for row in run_points(base, points, opts, **run_kw):
+        metrics = {m: row.get(m) for m in opts.metrics}
+        if "margins_error" in row:
+            metrics["margins_error"] = row["margins_error"]
+        c = Candidate(row["params"], metrics, is_base=first_is_base and row["index"] == 0)
         c.error = row["error"]
         if c.error is None:
-            try:
-                c.metrics.update(_margins_of(base, c.params, duration_s))
-            except (ValueError, np.linalg.LinAlgError) as exc:
-                c.metrics.update(dict.fromkeys(("phase_margin_deg", "gain_margin_db", "ms")))
-                c.metrics["margins_error"] = str(exc)
             c.violations = _violations(c.metrics, constraints)
         cands.append(c)
+    return cands
 
-    def rank(c: Candidate):
+
+def _rank(objective: str):
+    """Feasible first, then by the number of constraints missed, then by the objective."""
+
+    def key(c: Candidate):
         obj = c.metrics.get(objective)
         return (c.error is not None, len(c.violations), np.inf if obj is None else obj)
 
-    cands.sort(key=rank)
-    return cands[:top]
+    return key

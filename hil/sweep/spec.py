@@ -38,7 +38,13 @@ METRICS: dict[str, str] = {
     "iae": "integral of |r - y| over the run, rad",
     "ripple_pp_rad_s": "largest peak-to-peak speed over the last 20 % of any step (a limit cycle)",
     "saturation_share": "share of cycles at the command limit",
+    # the linearised sampled loop's, from the model (hil/sweep/margins.py), not the run
+    "phase_margin_deg": "least phase margin over the gain crossovers (model, backlash in contact)",
+    "gain_margin_db": "least gain margin over the -180 deg crossings (model)",
+    "ms": "sensitivity peak max |1/(1+L)| (model)",
+    "spectral_radius": "largest |eigenvalue| of the closed loop's state matrix (model; < 1: stable)",
 }
+MARGIN_METRICS = ("phase_margin_deg", "gain_margin_db", "ms", "spectral_radius")
 DEFAULT_METRICS = ("overshoot_pct", "settling_5pct_s", "ripple_pp_rad_s", "iae")
 MODES = ("grid", "random")
 #: points of one sweep (a grid's product too): a SPEC beyond it is refused, not queued
