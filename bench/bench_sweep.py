@@ -76,13 +76,19 @@ def main(argv: list[str] | None = None) -> int:
     print(format_machine())
     base_rate, base_wall = process_per_point_rate(args.baseline_points, args.workers)
     rate, wall = sweep_rate(args.points, args.workers)
-    print(f"workers {args.workers}; default config ma_hori_stable, 2.5 s simulated per point, no log")
-    print(f"  process per point: {args.baseline_points} points in {base_wall:.1f} s = {base_rate:.2f} points/s")
+    print(
+        f"workers {args.workers}; default config ma_hori_stable, 2.5 s simulated per point, no log"
+    )
+    print(
+        f"  process per point: {args.baseline_points} points in {base_wall:.1f} s = {base_rate:.2f} points/s"
+    )
     print(f"  hil sweep (pool, chunks): {args.points} points in {wall:.1f} s = {rate:.2f} points/s")
     print(f"  ratio {rate / base_rate:.2f}x")
     est = TARGET_POINTS / rate
     verdict = "meets" if est <= TARGET_S else "misses"
-    print(f"  {TARGET_POINTS} points: {est:.0f} s at this rate ({verdict} the {TARGET_S:.0f} s target)")
+    print(
+        f"  {TARGET_POINTS} points: {est:.0f} s at this rate ({verdict} the {TARGET_S:.0f} s target)"
+    )
     return 0
 
 

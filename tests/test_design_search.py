@@ -167,3 +167,27 @@ def test_search_cli_bad_input_exits_2(capsys) -> None:
         == 2
     )
     assert "allowed: phase_margin_deg" in capsys.readouterr().err
+
+
+def test_ranking_feasible_first_by_objective_then_by_misses() -> None:
+    from hil.sweep.search import Candidate, _rank, _violations
+
+    cons = {"overshoot_pct": 10.0, "phase_margin_deg": 30.0}
+    made = []
+    for i, (over, pm, iae) in enumerate(
+        [
+            (12.0, 40.0, 1.0),
+            (5.0, 45.0, 3.0),
+            (15.0, 10.0, 0.5),
+            (8.0, 35.0, 2.0),
+            (None, 50.0, 0.1),
+        ]
+    ):
+        c = Candidate({"i": i}, {"overshoot_pct": over, "phase_margin_deg": pm, "iae": iae})
+        c.violations = _violations(c.metrics, cons)
+        made.append(c)
+    err = Candidate({"i": 5}, {"iae": 0.0}, error="config error")
+    ranked = sorted([*made, err], key=_rank("iae"))
+    assert [c.params["i"] for c in ranked] == [3, 1, 4, 0, 2, 5]
+    assert made[4].violations == ["overshoot_pct = None (<= 10)"]  # a missing value misses
+    assert made[2].violations[1].startswith("phase_margin_deg = 10.0 (>= 30)")
