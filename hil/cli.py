@@ -25,7 +25,7 @@ SUBCOMMANDS: dict[str, str] = {
     "sim": "daemon loop and emulator in one process, lockstep, on an in-process CAN channel",
     "replay": "re-run a recorded MCAP experiment offline, or put its frames back on a bus",
     "report": "plots and step metrics from an MCAP log",
-    "design": "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14)",
+    "design": "controller design: Dulf FO-PI, Kessler PI, CDM PID (Ma & Hori eq. 14), search",
     "model": "the rig's linear model: transfer function, poles, resonances",
     "config": "validate a config; list or copy the shipped ones; print the reference or JSON Schema",
     "ctl": "talk to a running daemon over its control socket",
