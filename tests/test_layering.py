@@ -113,6 +113,12 @@ CONTRACTS = (
         "the replay's comparison has no bus and no I/O: the command reads the log",
     ),
     Contract(
+        "sweep-margins-are-pure",
+        ("hil/sweep/margins.py",),
+        ("can", "drivers.bus", "hil.daemon.loop", "hil.daemon.rig", "hil.mcapio", *IO_MODULES),
+        "the sampled-loop margins are computation over the model and the law: no bus, no log",
+    ),
+    Contract(
         "emulator-not-on-the-daemon",
         ("plant_emulator/**/*.py",),
         ("hil.daemon", "hil.cli", "hil.commands"),
