@@ -4,7 +4,7 @@ Why: numpy hands a float64 product to BLAS. OpenBLAS picks its kernel per CPU (P
 Sandybridge, Haswell, SkylakeX, ...; ``OPENBLAS_CORETYPE`` forces one) and each kernel
 sums in its own order, some with FMA. The last bits differ, and the undamped three-inertia
 rig with backlash amplifies them into different traces (tests/test_plant_portable.py).
-scipy's ``expm`` calls BLAS too, so it only checks the plant's flow matrices here.
+scipy's ``expm`` calls BLAS too, so only the tests use it, to check the flow matrices.
 
 Every product here forms ``sum_k a[i, k] b[k, j]`` from k = 0 up, starting at +0.0, with
 one rounded multiply and one rounded add at a time: plain IEEE arithmetic, the same bits

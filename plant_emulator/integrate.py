@@ -12,7 +12,7 @@ A step of any length T is cut into whole grid steps and one remainder ``rho < s`
   (the linear functions that say "still in this region") at each grid point in between;
 * the remainder and the interval in which a guard first went negative use the Taylor
   polynomial of the flow, whose order is chosen at build time so that its terms fall
-  below 1e-17 (checked against expm); the switch time is the polynomial's root
+  below 1e-17 (checked against the half step squared); the switch time is the polynomial's root
   (quadratic start, bracketed Newton);
 * at the switch the region changes (a transition callback may also change the state,
   e.g. zero the motor speed when Coulomb friction makes it stick) and integration goes on;
@@ -32,7 +32,8 @@ an independent DOP853 solution with events as ``s`` shrinks.
 Every product, precomputed or per step, is summed in one fixed order
 (:mod:`plant_emulator.fixed_order`), never by BLAS, whose kernel (and so whose last bits)
 depends on the CPU: the chaotic rig would amplify them into a different trace.
-``expm(M s)`` itself is the Taylor polynomial; scipy's expm only checks it.
+``expm(M s)`` itself is the Taylor polynomial, checked at build time against its half step
+squared; the tests also check it against scipy's expm (BLAS: a check, never the value).
 """
 
 from __future__ import annotations
@@ -95,20 +96,20 @@ def taylor_terms(
 
 def flow_matrix(m: np.ndarray, h: float, terms: list[np.ndarray]) -> np.ndarray:
     """expm(m h) as the Taylor polynomial ``terms`` at h, summed in fixed order; checked
-    against scipy's expm (only a check: expm calls BLAS, so its last bits vary by CPU, and
-    it is itself only good to ~1e-14 row-relative here)."""
-    from scipy.linalg import expm  # imported where used: 0.2-0.35 s, only plants need it
-
+    against the semigroup rule expm(m h) = expm(m h/2)^2, the half step's own polynomial
+    squared (numpy only: scipy's expm, 0.2-0.35 s to import, stays out of a run's start;
+    tests/test_plant_flow_check.py compares both with scipy's expm)."""
     phi = polynomial(terms, h)
-    exact = expm(m * h)
-    if not np.all(np.abs(phi - exact) <= 1e-11 * _row_scale(exact)):
-        raise ValueError(f"Taylor series and expm disagree at h = {h} s")
+    half = polynomial(taylor_terms(m, h / 2), h / 2)
+    squared = matmul(half, half)
+    if not np.all(np.abs(phi - squared) <= 1e-11 * _row_scale(squared)):
+        raise ValueError(f"Taylor series of expm inaccurate at h = {h} s (half-step check)")
     return phi
 
 
 def taylor_order(m: np.ndarray, h: float, tol: float = 1e-17, max_order: int = 40) -> int:
     """Order after which Taylor terms of expm(m h) are below tol (row-relative), checked
-    against scipy's expm."""
+    as :func:`flow_matrix` checks it."""
     terms = taylor_terms(m, h, tol, max_order)
     flow_matrix(m, h, terms)
     return len(terms) - 1

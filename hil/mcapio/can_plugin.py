@@ -32,15 +32,17 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import can
 from can.io.generic import BinaryIOMessageReader, BinaryIOMessageWriter
 
-from hil.mcapio.filewriter import McapFile
 from hil.mcapio.topics import CAN_RX as RX_TOPIC
 from hil.mcapio.topics import CAN_TX as TX_TOPIC
 from hil.mcapio.topics import FRAME_TOPICS
+
+if TYPE_CHECKING:  # imported by the writer: the loop's frame_record needs no mcap
+    from hil.mcapio.filewriter import McapFile
 
 log = logging.getLogger("hil.mcapio")
 
@@ -128,6 +130,8 @@ class MCAPWriter(BinaryIOMessageWriter):
 
     def _start(self, base: Path | None, compression: str, flush_interval_s: float) -> None:
         """Header, the appended file's metadata and frames if any, then this writer's own."""
+        from hil.mcapio.filewriter import McapFile
+
         self._mf = McapFile(self.file, compression=compression, flush_interval_s=flush_interval_s)
         if base is not None:
             _copy_can_log(base, self._mf)

@@ -20,9 +20,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-from hil.mcapio.filewriter import McapFile
+if TYPE_CHECKING:  # imported when a file opens: a run without a log never loads mcap
+    from hil.mcapio.filewriter import McapFile
 
 PART_META = "hil.part"
 _PART_RE = re.compile(r"-part(\d{3,})\.mcap$")
@@ -73,6 +74,8 @@ class FileSpec:
 
     def open(self, stream: IO[bytes], part: dict[str, Any] | None = None) -> McapFile:
         """An MCAP file on ``stream``: header, the run metadata (and ``hil.part``) on disk."""
+        from hil.mcapio.filewriter import McapFile
+
         meta = dict(self.metadata)
         if part is not None:
             meta[PART_META] = part

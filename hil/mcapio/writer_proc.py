@@ -32,11 +32,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hil.mcapio.parts import FileSpec, Rotation
-from hil.mcapio.pump import Pump
 from hil.mcapio.ring import Ring
 
 if TYPE_CHECKING:
     from hil.mcapio.live import LiveServer
+    from hil.mcapio.pump import Pump
 
 IDLE_S = 0.005  # sleep between empty polls of the ring
 TERM_GRACE_S = 3.0
@@ -65,6 +65,8 @@ def _read_line(ctl: socket.socket) -> bytes:
 
 
 def main(argv: list[str]) -> int:
+    from hil.mcapio.pump import Pump  # here: the loop imports this module for its constants
+
     file_fd, ring_fd, ctl_fd = (int(a) for a in argv[:3])
     ctl = socket.socket(fileno=ctl_fd)
     args = json.loads(_read_line(ctl))  # not on the command line: ps shows no run metadata
