@@ -42,7 +42,7 @@ import numpy as np
 
 from bench.harness import Comparison, Stats, compare, report
 from hil.config import LiveConfig, LoggingConfig
-from hil.mcapio import schemas
+from hil.mcapio import handoff, schemas
 from hil.mcapio.filewriter import McapFile
 from hil.mcapio.mcapwriter import LeanWriter
 from hil.mcapio.pump import Pump
@@ -141,7 +141,7 @@ def frame(n: int, rng: np.random.Generator, can_id: int, direction: str, channel
         "dlc": 8,
         "data": [int(b) for b in rng.integers(0, 256, 8)],
         "direction": direction,
-        "channel": channel,
+        **({} if channel is None else {"channel": channel}),  # omitted when None, as there
     }
 
 
@@ -184,11 +184,21 @@ def _frames_pickled_batches(batch: list) -> list[tuple[bytes, int]]:
 
 
 def _frames_encoded(batch: list) -> list[tuple[bytes, int]]:
-    """The new hand-off: one frame per cycle of (topic, t, JSON bytes)."""
+    """The hand-off before the batch: one frame per cycle of (topic, t, JSON bytes)."""
     out = []
     for cyc in batch:
         items = [(tp, t, schemas.encode(r)) for tp, r, t in cyc]
         out.append((pickle.dumps(items, 5), len(items)))
+    return out
+
+
+def _frames_batch(batch: list) -> list[tuple[bytes, int]]:
+    """The hand-off now: one orjson call per cycle (hil.mcapio.handoff); JSON in the writer."""
+    out = []
+    for cyc in batch:
+        data = handoff.encode_batch(cyc, T0_NS)
+        assert data is not None
+        out.append((data, len(cyc)))
     return out
 
 
@@ -212,7 +222,8 @@ CONFIGS = {
     "+ orjson in the writer (pickled dicts)": (_frames_today, Pump, 3),
     "+ one frame per cycle (pickled dicts, orjson)": (_frames_pickled_batches, Pump, 3),
     "JSON at the hand-off, one frame per cycle, zstd 3": (_frames_encoded, Pump, 3),
-    "JSON at the hand-off, one frame per cycle, zstd 1 (new)": (_frames_encoded, Pump, 1),
+    "JSON at the hand-off, one frame per cycle, zstd 1 (before)": (_frames_encoded, Pump, 1),
+    "one orjson batch per cycle, JSON in the writer, zstd 1 (new)": (_frames_batch, Pump, 1),
 }
 
 

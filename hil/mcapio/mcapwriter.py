@@ -38,6 +38,7 @@ from mcap.records import (
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
+_MESSAGE_HEAD = _MESSAGE.size  # the record's bytes before its data
 _OP_MESSAGE = int(Opcode.MESSAGE)
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel, entries byte length
 
@@ -149,29 +150,37 @@ class LeanWriter:
 
     def add_messages(self, batch: list[tuple[int, int, bytes, int]]) -> None:
         """``add_message`` for each ``(channel_id, log_time, data, sequence)`` (publish time =
-        log time) in one loop; all are packed before any is added, so a bad value (struct.error)
-        leaves the writer as it was."""
+        log time) in one loop over local lists, added to the chunk only once all are packed,
+        so a bad value (struct.error) leaves the writer as it was."""
         pack = _MESSAGE.pack
-        packed = [pack(_OP_MESSAGE, _MESSAGE_FIXED + len(d), c, q, t, t) for c, t, d, q in batch]
-        buf = self._buf
-        index = self._index
-        counts = self._counts
-        start, end = self._chunk_start, self._chunk_end
-        for (cid, t, data, _seq), head in zip(batch, packed, strict=True):
+        off = len(self._buf)
+        pieces: list[bytes] = []
+        local: dict[int, list[int]] = {}
+        for cid, t, data, seq in batch:
+            entries = local.get(cid)
+            if entries is None:
+                entries = local[cid] = []
+            entries += (t, off)
+            n = len(data)
+            pieces += (pack(_OP_MESSAGE, _MESSAGE_FIXED + n, cid, seq, t, t), data)
+            off += _MESSAGE_HEAD + n
+        if not pieces:
+            return
+        index, counts = self._index, self._counts
+        for cid, entries in local.items():
             idx = index.get(cid)
             if idx is None:
                 idx = index[cid] = array("Q")
-            idx.append(t)
-            idx.append(len(buf))
-            buf += head
-            buf += data
-            if start is None or t < start:
-                start = t
-            if t > end:
-                end = t
-            counts[cid] += 1
-        self._chunk_start, self._chunk_end = start, end
-        if len(buf) >= self._chunk_size:
+            idx.extend(entries)
+            counts[cid] += len(entries) >> 1
+            ts = entries[::2]
+            lo, hi = min(ts), max(ts)
+            if self._chunk_start is None or lo < self._chunk_start:
+                self._chunk_start = lo
+            if hi > self._chunk_end:
+                self._chunk_end = hi
+        self._buf += b"".join(pieces)
+        if len(self._buf) >= self._chunk_size:
             self.finalize_chunk()
 
     def finalize_chunk(self) -> None:

@@ -1,7 +1,8 @@
 """A single-producer single-consumer byte ring in shared memory (a memfd both processes map).
 
 A frame is one ``pickle.dumps`` of a *list* of items (one record, or all of a control
-cycle's records handed off at once), a CRC and two memory copies: no system call, no
+cycle's records handed off at once), or a hand-off batch (JSON, :mod:`hil.mcapio.handoff`,
+told apart by its first byte), a CRC and two memory copies: no system call, no
 waiting. A full ring refuses the whole frame and counts a drop per item. Each frame is
 ``<u32 length><u32 crc32>`` + payload; the consumer accepts a frame only when its CRC
 matches, so a frame whose bytes are not yet visible to the other core (weakly ordered
@@ -31,6 +32,8 @@ import time
 import zlib
 from collections.abc import Callable
 
+from hil.mcapio.handoff import decode_batch
+
 HEADER_BYTES = 128
 _U64 = struct.Struct("<Q")
 _FRAME = struct.Struct("<II")
@@ -42,6 +45,14 @@ _OFF_DURABLE = 80  # records the consumer has handed to the kernel (written at e
 _OFF_PARTS = 88  # log files the consumer has opened (rotation), so a killed one's are known
 _PROTOCOL = 5
 _dumps = pickle.dumps
+
+
+def _loads(payload: bytes | memoryview) -> list:
+    """A frame's items: pickled (``\x80``, protocol 5), or a hand-off batch (``[``, JSON:
+    :mod:`hil.mcapio.handoff`, its records as JSON bytes)."""
+    if payload[0] == 0x80:
+        return pickle.loads(payload)
+    return decode_batch(payload)
 
 
 def create_memfd(capacity: int) -> int:
@@ -214,7 +225,7 @@ class Ring:
             )
             if zlib.crc32(payload) != crc:
                 break  # bytes not visible yet: read again on the next drain
-            items = pickle.loads(payload)
+            items = _loads(payload)
             rpos += n + 8
             rcount += len(items)
             done += len(items)

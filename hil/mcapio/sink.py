@@ -9,9 +9,10 @@ ring (``writer: process``, the default), because a busy second thread in the loo
 process delays a 1 kHz loop through the GIL; ``writer: thread`` keeps them in a thread of
 this process (measured worse, see bench/bench_mcaplog.py).
 
-The process writer's hand-off encodes each record to JSON (orjson, :func:`schemas.encode`)
-in the caller's thread, which costs less than pickling the dict did (bench/bench_writer.py),
-and the writer then only frames, compresses and writes bytes. A record is a JSON-able dict
+The process writer's hand-off turns a call's records into one frame with one ``orjson.dumps``
+of the batch in the caller's thread (:mod:`hil.mcapio.handoff`; each record JSON-encoded
+here only when JSON cannot carry its values exactly), and the writer process builds each
+record's JSON, frames, compresses and writes (bench/bench_writer.py measures both sides). A record is a JSON-able dict
 (numpy scalars are accepted); the sink copies it at ``put`` (process writer) or keeps it
 until written (thread writer): do not mutate it after ``put``.
 """
@@ -38,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hil.mcapio import schemas
+from hil.mcapio import handoff, schemas
 from hil.mcapio.meta import PROJECT_DIR, run_metadata
 from hil.mcapio.parts import FileSpec, first_part_name, part_path, rotation_for
 from hil.mcapio.ring import Ring, create_memfd
@@ -411,11 +412,15 @@ class ProcessSink(Sink):
 
 
 def _producer(ring: Ring):
-    """``put``, ``put_many`` and ``frame`` bound to ``ring``: each record JSON-encoded here,
-    in the caller's thread, and every call's records in one frame (one CRC, one copy).
-    ``frame(items)`` is that frame's payload, or None (each record counted as a drop)."""
+    """``put``, ``put_many`` and ``frame`` bound to ``ring``: every call's records in one
+    frame (one CRC, one copy), made in the caller's thread by one ``orjson.dumps`` of the
+    batch (:mod:`hil.mcapio.handoff`; the writer builds each record's JSON), or, when JSON
+    cannot carry the values exactly, each record encoded here by ``schemas.encode`` and the
+    list pickled. ``frame(items)`` is that frame's payload, or None (each record counted as
+    a drop)."""
     push, count_drops = ring.push, ring.count_drops
     encode, dumps, time_ns = schemas.encode, pickle.dumps, time.time_ns
+    batch = handoff.encode_batch
 
     def put(topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         return put_many(((topic, record, log_time_ns),))
@@ -423,6 +428,9 @@ def _producer(ring: Ring):
     def frame(items: Sequence[Item]) -> bytes | None:
         now = time_ns()
         try:
+            data = batch(items, now)
+            if data is not None:
+                return data
             return dumps([(tp, now if t is None else t, encode(r)) for tp, r, t in items], 5)
         except Exception:  # a log record must never raise into the control loop
             count_drops(len(items))
