@@ -15,8 +15,9 @@ COMMAND) frames, one /plant/state record (23 fields), with noisy values.
 3. End to end through a real ProcessSink: records/s until close() returned, and the writer
    process's records per CPU second (its own core).
 4. The hand-off of a cycle's 5 records from the loop's thread (record building excluded):
-   p50/p99 of one ``put_many`` against today's five ``put`` calls (pickled dicts), on a live
-   ProcessSink whose writer drains meanwhile.
+   p50/p99 of one ``put_many`` now (one orjson batch, hil/mcapio/handoff.py) against the
+   ``put_many`` before it (JSON per record, pickled) and the first path's five ``put``
+   calls (pickled dicts), on a live ProcessSink whose writer drains meanwhile.
 5. The live view (``--live``, hil/mcapio/live.py) against none, end to end as in 3: the
    writer process's records per CPU second and records/s, with the server and no client, a
    WebSocket client on loopback reading every channel, a subscribed client that never reads
@@ -418,24 +419,31 @@ def bench_end_to_end(tmp: Path, batch: list, repeat: int) -> Comparison:
 
 
 def bench_handoff(tmp: Path, batch: list) -> list[Comparison]:
-    """One put_many of a cycle's 5 records vs today's 5 puts of pickled dicts, same live sink."""
+    """One put_many of a cycle's 5 records now (one orjson call for the batch) against the
+    put_many before it (each record through ``schemas.encode``, the list pickled), and the
+    first path's 5 puts of pickled dicts, on the same live sink whose writer drains meanwhile.
+    Also with every log time None (a wall-clock run: "now" at the hand-off)."""
     sink = open_sink(tmp, LoggingConfig(queue_size=1 << 18), run_name="handoff", writer="process")
     ring = sink._ring
     push = ring.push
     it = iter(range(1 << 62))
+    wall = [[(tp, r, None) for tp, r, _ in cyc] for cyc in batch]
 
-    def nxt() -> list:
-        return batch[next(it) % len(batch)]
+    def nxt(cycles: list = batch) -> list:
+        return cycles[next(it) % len(cycles)]
 
-    def today() -> None:  # ProcessSink.put before this change: pickle.dumps + push, per record
+    def first() -> None:  # ProcessSink.put at first: pickle.dumps + push, per record
         for tp, r, t in nxt():
             push(pickle.dumps([(tp, t, r)], 5), 1)
 
+    def before(cycles: list = batch) -> None:  # put_many before the batch: JSON per record
+        items = nxt(cycles)
+        now = time.time_ns()
+        frame = [(tp, now if t is None else t, schemas.encode(r)) for tp, r, t in items]
+        push(pickle.dumps(frame, 5), len(items))
+
     put_many = sink.put_many
     put = sink.put
-
-    def one_hand_off() -> None:
-        put_many(nxt())
 
     def five_puts() -> None:
         for tp, r, t in nxt():
@@ -443,12 +451,23 @@ def bench_handoff(tmp: Path, batch: list) -> list[Comparison]:
 
     kw = {"calls_per_round": 1000, "rounds": 10, "warmup": 200}
     a = compare(
-        "hand-off: put_many, 5 records", one_hand_off, "today: 5 x put (pickled dicts)", today, **kw
+        "hand-off now: put_many, 5 records (one orjson batch)",
+        lambda: put_many(nxt()),
+        "before: put_many, 5 records (JSON per record, pickled)",
+        before,
+        **kw,
     )
-    b = compare("5 x put (JSON at put)", five_puts, "today: 5 x put (pickled dicts)", today, **kw)
+    w = compare(
+        "the same, log times None (wall clock): now",
+        lambda: put_many(nxt(wall)),
+        "before",
+        lambda: before(wall),
+        **kw,
+    )
+    b = compare("5 x put now", five_puts, "first path: 5 x put (pickled dicts)", first, **kw)
     r = sink.close()
     a.extra["dropped (must be 0)"] = r.dropped
-    return [a, b]
+    return [a, w, b]
 
 
 # --- 5. the live view ---------------------------------------------------------------------------

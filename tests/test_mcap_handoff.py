@@ -104,3 +104,10 @@ def test_the_ring_tells_a_batch_from_a_pickled_frame() -> None:
     assert consumer.drain_frames(got.append) == 3
     assert got[0] == [("/hil/cycle", 9, b'{"seq":1,"w":0.5}'), ("/can/tx", NOW, b'{"a":1}')]
     assert got[1][0][:2] == ("/x", 1) and math.isnan(got[1][0][2]["y"])
+
+
+def test_a_record_holding_the_separator_is_parsed_in_full() -> None:
+    items = [("/a", {"x": [["s"], ["t"]]}, 1), ("/b", {"y": 2}, 2)]
+    data = handoff.encode_batch(items, NOW)
+    assert data is not None and data.count(handoff._SEP) == 2  # one more than the items'
+    assert handoff.decode_batch(data) == [("/a", 1, b'{"x":[["s"],["t"]]}'), ("/b", 2, b'{"y":2}')]

@@ -102,17 +102,7 @@ class McapFile:
     def write_encoded_many(self, items: list[tuple[str, int, bytes]]) -> None:
         """:meth:`write_encoded` for each ``(topic, log_time_ns, data)``, in one call; a bad
         value (struct.error, TypeError) raises before anything is written."""
-        channels = self._channels
-        counts = self.counts
-        batch = []
-        seen: dict[str, int] = {}
-        for topic, t, data in items:
-            cid = channels.get(topic) or self.channel(topic)
-            n = seen.get(topic, counts[topic])
-            seen[topic] = n + 1
-            batch.append((cid, t, data, n & 0xFFFFFFFF))
-        self._writer.add_messages(batch)
-        counts.update(seen)
+        self._writer.add_messages(items, self._channels, self.channel, self.counts)
         if self._oldest_unflushed is None:
             self._oldest_unflushed = self._clock()
         else:

@@ -5,7 +5,7 @@ calls, each with its own ``null`` bookkeeping, then pickling the list) cost 9-25
 on this machine; one ``orjson.dumps`` of the whole batch costs about a third of that and the
 writer process, not the loop, builds each record's JSON from it (bench/bench_writer.py).
 
-A batch frame is ``orjson.dumps([now_ns, items])`` with ``items`` the caller's
+A batch frame is ``orjson.dumps([now_ns, len(items), items])`` with ``items`` the caller's
 ``(topic, record, log_time_ns | None)`` tuples as JSON arrays; it starts with ``[``, so the
 ring tells it from a pickled frame (``\\x80``). JSON loses one distinction the log keeps:
 orjson writes both None and NaN/inf as ``null``. So the hand-off uses a batch frame only when
@@ -61,14 +61,12 @@ def encode_batch(items: Sequence, now_ns: int) -> bytes | None:
     try:
         # numpy scalars as their values (a FO-PI's output is numpy.float64): the option costs
         # nothing measurable here, a failed call and a retry 3-4 us
-        data = _dumps([now_ns, items], None, _NUMPY)
+        data = _dumps([now_ns, len(items), items], None, _NUMPY)
     except TypeError:  # integers beyond 64 bits, non-str keys, other objects
         return None
-    if data.count(_SEP) != len(items) - 1:
-        return None  # a record holds the separator (nested arrays of strings): exact path
-    n = data.count(b"null")
-    if not n:
+    if b"null" not in data:  # one scan (the common case), then a count only with nulls
         return data
+    n = data.count(b"null")
     positions = _last[0]
     if n == len(positions) and _holds(items, positions):
         return data
@@ -94,9 +92,10 @@ def decode_batch(payload: bytes | memoryview) -> list[tuple[str, int, bytes]]:
     JSON as ``schemas.encode`` writes it (top-level None values omitted).
 
     Split at the separators (one C call) and each record's JSON cut out of the batch as it
-    is, never parsed: the hand-off checked the separators and that every ``null`` is a
-    top-level None, so its members are cut from the bytes. A frame this cannot read (a
-    topic with escapes, a log time that is not an integer) is parsed in full instead.
+    is, never parsed: the hand-off checked that every ``null`` is a top-level None, so its
+    members are cut from the bytes. A frame this cannot read (more parts than items: a
+    record holding the separator; a topic with escapes; a log time that is not an integer)
+    is parsed in full instead.
     """
     data = bytes(payload)
     try:
@@ -109,7 +108,9 @@ def _split(data: bytes) -> list[tuple[str, int, bytes]]:
     parts = data.split(_SEP)
     head = parts[0]
     c = head.index(_HEAD)
-    now_ns = int(head[1:c])
+    now_ns, n_items = (int(x) for x in head[1:c].split(b","))
+    if len(parts) != n_items:
+        raise ValueError("a record holds the separator")  # nested arrays of strings
     parts[0] = head[c + 4 :]
     parts[-1] = parts[-1][:-3]  # the closing "]]]"
     out = []
@@ -154,7 +155,7 @@ def _cut_nulls(body: bytes) -> bytes:
 
 def _parse(data: bytes) -> list[tuple[str, int, bytes]]:
     """The full parse: every record decoded, its None values dropped and encoded again."""
-    now_ns, items = _loads(data)
+    now_ns, _n, items = _loads(data)
     out = []
     for topic, record, t in items:
         if type(record) is dict and None in record.values():

@@ -17,6 +17,7 @@ from __future__ import annotations
 import struct
 import zlib
 from array import array
+from collections.abc import Callable
 from typing import IO
 
 from mcap.data_stream import RecordBuilder
@@ -148,24 +149,43 @@ class LeanWriter:
         if len(buf) >= self._chunk_size:
             self.finalize_chunk()
 
-    def add_messages(self, batch: list[tuple[int, int, bytes, int]]) -> None:
-        """``add_message`` for each ``(channel_id, log_time, data, sequence)`` (publish time =
-        log time) in one loop over local lists, added to the chunk only once all are packed,
-        so a bad value (struct.error) leaves the writer as it was."""
+    def add_messages(
+        self,
+        items: list[tuple[str, int, bytes]],
+        channels: dict[str, int],
+        channel_of: Callable[[str], int],
+        sequences: dict[str, int],
+    ) -> None:
+        """``add_message`` for each ``(topic, log_time, data)`` (publish time = log time) in one
+        loop: the channel id from ``channels`` (``channel_of`` registers a new topic), the
+        sequence from ``sequences`` (topic -> messages so far, updated). Everything is packed
+        into local lists first and added to the chunk only then, so a bad value
+        (struct.error, TypeError) leaves the writer and ``sequences`` as they were."""
         pack = _MESSAGE.pack
         off = len(self._buf)
         pieces: list[bytes] = []
         local: dict[int, list[int]] = {}
-        for cid, t, data, seq in batch:
+        seen: dict[str, int] = {}
+        for topic, t, data in items:
+            cid = channels.get(topic) or channel_of(topic)
+            seq = seen.get(topic)
+            if seq is None:
+                seq = sequences[topic]
+            seen[topic] = seq + 1
             entries = local.get(cid)
             if entries is None:
                 entries = local[cid] = []
             entries += (t, off)
             n = len(data)
-            pieces += (pack(_OP_MESSAGE, _MESSAGE_FIXED + n, cid, seq, t, t), data)
+            pieces += (pack(_OP_MESSAGE, _MESSAGE_FIXED + n, cid, seq & 0xFFFFFFFF, t, t), data)
             off += _MESSAGE_HEAD + n
         if not pieces:
             return
+        sequences.update(seen)
+        self._commit(pieces, local)
+
+    def _commit(self, pieces: list[bytes], local: dict[int, list[int]]) -> None:
+        """Packed messages into the open chunk: their bytes, index entries, counts, times."""
         index, counts = self._index, self._counts
         for cid, entries in local.items():
             idx = index.get(cid)
