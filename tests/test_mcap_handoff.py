@@ -111,3 +111,37 @@ def test_a_record_holding_the_separator_is_parsed_in_full() -> None:
     data = handoff.encode_batch(items, NOW)
     assert data is not None and data.count(handoff._SEP) == 2  # one more than the items'
     assert handoff.decode_batch(data) == [("/a", 1, b'{"x":[["s"],["t"]]}'), ("/b", 2, b'{"y":2}')]
+
+
+def test_a_batch_of_messages_reads_back_in_order_with_sequences_per_topic(tmp_path) -> None:
+    """McapFile.write_encoded_many (one loop for channel, sequence, pack and index), read back
+    with the mcap library's own reader; a batch with a bad log time writes nothing."""
+    import struct
+
+    import pytest
+    from mcap.reader import make_reader
+
+    from hil.mcapio.filewriter import McapFile
+
+    path = tmp_path / "batch.mcap"
+    topics = ["/a", "/b", "/a", "/a", "/b"]
+    with open(path, "wb") as f:
+        mf = McapFile(f, compression="zstd")
+        for k in range(3):
+            mf.write_encoded_many(
+                [(tp, 10 * k + i, b'{"i":%d}' % i) for i, tp in enumerate(topics)]
+            )
+        with pytest.raises(struct.error):
+            mf.write_encoded_many([("/a", 99, b"{}"), ("/b", -1, b"{}")])
+        mf.write_encoded_many([("/b", 40, b"{}")])
+        mf.finish()
+    with open(path, "rb") as f:
+        got = [(c.topic, m.log_time, m.sequence) for _, c, m in make_reader(f).iter_messages()]
+    want, seqs = [], {"/a": 0, "/b": 0}
+    for k in range(3):
+        for i, tp in enumerate(topics):
+            want.append((tp, 10 * k + i, seqs[tp]))
+            seqs[tp] += 1
+    want.append(("/b", 40, seqs["/b"]))
+    assert sorted(got, key=lambda x: (x[1], x[0])) == sorted(want, key=lambda x: (x[1], x[0]))
+    assert mf.counts == {"/a": 9, "/b": 7}
