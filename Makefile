@@ -34,6 +34,8 @@ test: $(STAMP)
 	$(MAKE) --no-print-directory test-host
 	$(MAKE) --no-print-directory test-vcan
 
+# Every benchmark (bench/run_all.py, budget 15 min): the tables print, and the generated part
+# of docs/benchmarks.md is rewritten with the date, the machine and the load average.
 bench: $(STAMP)
 	$(PY) -m bench.run_all
 

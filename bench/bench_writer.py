@@ -6,10 +6,12 @@ COMMAND) frames, one /plant/state record (23 fields), with noisy values.
 
 1. Writer capacity per configuration, records per CPU second of the writer's own work
    (ring decode + JSON + MCAP + compression), all configurations over the same records,
-   alternated in rounds. The baseline is today's path (before this change): each record a
-   pickled dict in its own ring frame, encoded by the stdlib's C JSON encoder in the writer,
-   LeanWriter, zstd level 3. Then each change on its own and together (the new default:
-   JSON at the hand-off, one frame per cycle written in one call, zstd level 1).
+   alternated in rounds. The baseline is the first path: each record a pickled dict in its
+   own ring frame, encoded by the stdlib's C JSON encoder in the writer, LeanWriter, zstd
+   level 3. Then each change on its own and together: JSON at the hand-off, one frame per
+   cycle written in one call, zstd level 1 (what ``put_many_wait``, lockstep ``hil sim``,
+   sends now); and the batch ``put_many`` sends now (one orjson call, JSON cut out in the
+   writer).
 2. The parts alone, per record: pickle.loads of a dict, JSON (stdlib / orjson / msgspec),
    MCAP add_message (the ``mcap`` package's Writer against LeanWriter), compression levels.
 3. End to end through a real ProcessSink: records/s until close() returned, and the writer
@@ -185,7 +187,8 @@ def _frames_pickled_batches(batch: list) -> list[tuple[bytes, int]]:
 
 
 def _frames_encoded(batch: list) -> list[tuple[bytes, int]]:
-    """The hand-off before the batch: one frame per cycle of (topic, t, JSON bytes)."""
+    """One frame per cycle of (topic, t, JSON bytes): put_many_wait's (and put_many's before
+    the batch)."""
     out = []
     for cyc in batch:
         items = [(tp, t, schemas.encode(r)) for tp, r, t in cyc]
@@ -194,7 +197,8 @@ def _frames_encoded(batch: list) -> list[tuple[bytes, int]]:
 
 
 def _frames_batch(batch: list) -> list[tuple[bytes, int]]:
-    """The hand-off now: one orjson call per cycle (hil.mcapio.handoff); JSON in the writer."""
+    """put_many's frames now: one orjson call per cycle (hil.mcapio.handoff), each record's
+    JSON cut out in the writer."""
     out = []
     for cyc in batch:
         data = handoff.encode_batch(cyc, T0_NS)
@@ -223,8 +227,16 @@ CONFIGS = {
     "+ orjson in the writer (pickled dicts)": (_frames_today, Pump, 3),
     "+ one frame per cycle (pickled dicts, orjson)": (_frames_pickled_batches, Pump, 3),
     "JSON at the hand-off, one frame per cycle, zstd 3": (_frames_encoded, Pump, 3),
-    "JSON at the hand-off, one frame per cycle, zstd 1 (before)": (_frames_encoded, Pump, 1),
-    "one orjson batch per cycle, JSON in the writer, zstd 1 (new)": (_frames_batch, Pump, 1),
+    "JSON at the hand-off, one frame per cycle, zstd 1 (put_many_wait: hil sim)": (
+        _frames_encoded,
+        Pump,
+        1,
+    ),
+    "one orjson batch per cycle, JSON cut out in the writer, zstd 1 (put_many: the loop)": (
+        _frames_batch,
+        Pump,
+        1,
+    ),
 }
 
 

@@ -10,7 +10,10 @@ hand-written sections: method, targets, the mutation score) is left as it is.
 ``python -m bench.run_all [NAME ...]`` runs some (``writer`` or ``bench_writer``); a run
 of some rewrites the file only with ``--write`` (the other benchmarks' tables would go).
 ``--budget-s S`` (default 900, the 15 minutes ``make bench`` must fit in) is checked at
-the end: over it, the exit status is 1 and the generated part says so.
+the end: over it, the exit status is 1 and the generated part says so. To fit, the slowest
+benchmark, bench_report (a 10-minute log read whole, each round two passes of 20-100 s),
+runs 2 rounds here (``HIL_BENCH_ROUNDS``, its own knob; 3 when run alone) unless the
+variable is set.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import contextlib
 import importlib
 import io
 import os
+import resource
 import sys
 import time
 from dataclasses import dataclass, field
@@ -40,6 +44,7 @@ class BenchRun:
 
     name: str
     seconds: float = 0.0
+    cpu_s: float = 0.0  # its process's and its children's user + system time
     tables: list[tuple[str, list[harness.Comparison]]] = field(default_factory=list)
     printed: str = ""
     error: str = ""
@@ -60,6 +65,15 @@ class _Tee(io.TextIOBase):
         self.out.flush()
 
 
+def _cpu_s() -> float:
+    """User + system time of this process and its waited-for children."""
+    me, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _run_one(name: str) -> BenchRun:
     run = BenchRun(name)
     original = harness.report
@@ -70,7 +84,7 @@ def _run_one(name: str) -> BenchRun:
 
     harness.report = keep  # the benchmarks import it from the module when imported here
     tee = _Tee(sys.stdout)
-    t0 = time.monotonic()
+    t0, c0 = time.monotonic(), _cpu_s()
     print(f"\n### {name}", flush=True)
     try:
         with contextlib.redirect_stdout(tee):
@@ -82,9 +96,9 @@ def _run_one(name: str) -> BenchRun:
         print(f"{name} FAILED: {run.error}", flush=True)
     finally:
         harness.report = original
-    run.seconds = time.monotonic() - t0
+    run.seconds, run.cpu_s = time.monotonic() - t0, _cpu_s() - c0
     run.printed = tee.kept.getvalue()
-    print(f"### {name}: {run.seconds:.1f} s", flush=True)
+    print(f"### {name}: {run.seconds:.1f} s ({run.cpu_s:.1f} CPU-s)", flush=True)
     return run
 
 
@@ -117,6 +131,7 @@ def render(runs: list[BenchRun], total_s: float, load0: tuple, budget_s: float) 
     """The generated part of docs/benchmarks.md (markers included)."""
     load1 = os.getloadavg()
     over = total_s > budget_s
+    cpu_s = sum(r.cpu_s for r in runs)
     lines = [
         BEGIN,
         "## All benchmarks, as `make bench` last measured them",
@@ -125,13 +140,13 @@ def render(runs: list[BenchRun], total_s: float, load0: tuple, budget_s: float) 
         f"{harness.format_machine()}. Load average (1, 5, 15 min) at the start "
         f"{' '.join(f'{x:.2f}' for x in load0)}, at the end {' '.join(f'{x:.2f}' for x in load1)}"
         f" (2 cores shared with other sessions: quote medians and ratios, not p99). "
-        f"`make bench` took {total_s / 60:.1f} min"
+        f"`make bench` took {total_s / 60:.1f} min ({cpu_s / 60:.1f} CPU-min)"
         + (f", OVER its {budget_s / 60:.0f}-minute budget." if over else ".")
         + " Each table below is the benchmark's own report, as printed.",
         "",
     ]
     for run in runs:
-        lines += [f"### {run.name} ({run.seconds:.0f} s)", ""]
+        lines += [f"### {run.name} ({run.seconds:.0f} s, {run.cpu_s:.0f} CPU-s)", ""]
         if run.error:
             lines += [f"FAILED: {run.error}", ""]
         for suite, comps in run.tables:
@@ -169,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     here = Path(__file__).resolve().parent
     names = sorted(p.stem for p in here.glob("bench_*.py"))
     chosen = [n for n in names if not only or n in only or n.removeprefix("bench_") in only]
+    os.environ.setdefault("HIL_BENCH_ROUNDS", "2")  # bench_report's rounds (see above)
     load0 = os.getloadavg()
     t0 = time.monotonic()
     runs = [_run_one(name) for name in chosen]

@@ -9,10 +9,11 @@ ring (``writer: process``, the default), because a busy second thread in the loo
 process delays a 1 kHz loop through the GIL; ``writer: thread`` keeps them in a thread of
 this process (measured worse, see bench/bench_mcaplog.py).
 
-The process writer's hand-off turns a call's records into one frame with one ``orjson.dumps``
-of the batch in the caller's thread (:mod:`hil.mcapio.handoff`; each record JSON-encoded
-here only when JSON cannot carry its values exactly), and the writer process builds each
-record's JSON, frames, compresses and writes (bench/bench_writer.py measures both sides). A record is a JSON-able dict
+The process writer's ``put``/``put_many`` turns a call's records into one frame with one
+``orjson.dumps`` of the batch in the caller's thread (:mod:`hil.mcapio.handoff`), the least
+work for a real-time loop, and the writer process cuts out each record's JSON; the lossless
+``put_many_wait`` (lockstep ``hil sim``) encodes each record here instead, which leaves the
+writer less to do (``_producer`` says why; bench/bench_writer.py measures both sides). A record is a JSON-able dict
 (numpy scalars are accepted); the sink copies it at ``put`` (process writer) or keeps it
 until written (thread writer): do not mutate it after ``put``.
 """
@@ -295,7 +296,7 @@ class ProcessSink(Sink):
             timeout_s = 0.0  # nobody will ever make space
         if not items:
             return True
-        payload = self._frame(items)
+        payload = self._frame(items, False)  # the writer bounds a lossless producer
         return payload is not None and self._ring.push_wait(payload, len(items), timeout_s)
 
     def _wait_line(self, timeout_s: float, what: str) -> dict:
@@ -413,22 +414,30 @@ class ProcessSink(Sink):
 
 def _producer(ring: Ring):
     """``put``, ``put_many`` and ``frame`` bound to ``ring``: every call's records in one
-    frame (one CRC, one copy), made in the caller's thread by one ``orjson.dumps`` of the
-    batch (:mod:`hil.mcapio.handoff`; the writer builds each record's JSON), or, when JSON
-    cannot carry the values exactly, each record encoded here by ``schemas.encode`` and the
-    list pickled. ``frame(items)`` is that frame's payload, or None (each record counted as
-    a drop)."""
+    frame (one CRC, one copy). ``frame(items, batch)`` is that frame's payload, or None
+    (each record counted as a drop):
+
+    * ``batch`` (``put``/``put_many``, the real-time loop's calls): one ``orjson.dumps`` of
+      the whole batch in the caller's thread (:mod:`hil.mcapio.handoff`), the least work
+      for the loop; the writer process then cuts out each record's JSON;
+    * otherwise (``put_many_wait``: lockstep ``hil sim``, offline tools, which wait for the
+      writer anyway), each record encoded here by ``schemas.encode`` and the list pickled:
+      about 30 % more work for the producer, 35-40 % less for the writer, which is what
+      bounds a fast simulation (bench/bench_writer.py).
+
+    Both give the same bytes in the file; a batch that JSON cannot carry exactly takes the
+    second way too."""
     push, count_drops = ring.push, ring.count_drops
     encode, dumps, time_ns = schemas.encode, pickle.dumps, time.time_ns
-    batch = handoff.encode_batch
+    encode_batch = handoff.encode_batch
 
     def put(topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         return put_many(((topic, record, log_time_ns),))
 
-    def frame(items: Sequence[Item]) -> bytes | None:
+    def frame(items: Sequence[Item], batch: bool = True) -> bytes | None:
         now = time_ns()
         try:
-            data = batch(items, now)
+            data = encode_batch(items, now) if batch else None
             if data is not None:
                 return data
             return dumps([(tp, now if t is None else t, encode(r)) for tp, r, t in items], 5)
