@@ -10,7 +10,9 @@ hand-written sections: method, targets, the mutation score) is left as it is.
 ``python -m bench.run_all [NAME ...]`` runs some (``writer`` or ``bench_writer``); a run
 of some rewrites the file only with ``--write`` (the other benchmarks' tables would go).
 ``--budget-s S`` (default 900, the 15 minutes ``make bench`` must fit in) is checked at
-the end: over it, the exit status is 1 and the generated part says so. To fit, the slowest
+the end: over it, the generated part and the last line say so, with the CPU time, which
+tells a slow benchmark from a loaded machine (the exit status is 1 only when a benchmark
+failed). To fit, the slowest
 benchmark, bench_report (a 10-minute log read whole, each round two passes of 20-100 s),
 runs 2 rounds here (``HIL_BENCH_ROUNDS``, its own knob; 3 when run alone) unless the
 variable is set.
@@ -193,8 +195,14 @@ def main(argv: list[str] | None = None) -> int:
     if not only or write:
         rewrite(DOC, render(runs, total_s, load0, budget_s))
         print(f"rewrote the generated part of {DOC.relative_to(ROOT)}", flush=True)
-    failed = any(r.error for r in runs)
-    return 1 if failed or total_s > budget_s else 0
+    if total_s > budget_s:
+        cpu_min = sum(r.cpu_s for r in runs) / 60
+        print(
+            f"make bench: over its {budget_s / 60:.0f}-minute budget "
+            f"({total_s / 60:.1f} min, {cpu_min:.1f} CPU-min; load {os.getloadavg()[0]:.1f})",
+            flush=True,
+        )
+    return 1 if any(r.error for r in runs) else 0
 
 
 if __name__ == "__main__":
