@@ -76,12 +76,12 @@ def _chunks(data: bytes) -> list[tuple[int, Counter[Key]]]:
     return out
 
 
-def _sim_log(tmp: Path, name: str, extra: str) -> Log:
+def _sim_log(tmp: Path, name: str, extra: str, duration_s: str = "0.05") -> Log:
     cfg = tmp / f"{name}.yaml"
     cfg.write_text(DEFAULT_CONFIG.read_text() + extra)
     logs = tmp / name
     r = subprocess.run(
-        [sys.executable, "-m", "hil", "sim", str(cfg), "--duration", "0.05", "-q"]
+        [sys.executable, "-m", "hil", "sim", str(cfg), "--duration", duration_s, "-q"]
         + ["--log-dir", str(logs)],
         capture_output=True,
         text=True,
@@ -101,7 +101,10 @@ def _sim_log(tmp: Path, name: str, extra: str) -> Log:
 def sim_logs(tmp_path_factory) -> dict[str, Log]:
     tmp = tmp_path_factory.mktemp("fuzz_mcap")
     small = "\nlogging:\n  flush_interval_s: 0.002\n  compression: none\n"
-    logs = {"zstd": _sim_log(tmp, "zstd", ""), "chunked": _sim_log(tmp, "chunked", small)}
+    # chunks close by wall time: 0.05 s of a fast lockstep loop can take less than the
+    # writer's 5 ms wake-up, so the chunked log runs long enough for several
+    chunked = _sim_log(tmp, "chunked", small, duration_s="0.3")
+    logs = {"zstd": _sim_log(tmp, "zstd", ""), "chunked": chunked}
     assert len(logs["chunked"].chunks) >= 3
     return logs
 
