@@ -10,10 +10,13 @@
 #     (Jm = 0.0007 kg m^2) sees Kp*T/Jm = 1.4 per sample plus the delay and the
 #     0.785 rad/s encoder quantisation.
 #   Kp = 0.7: settles (5 % in 0.25 s) but a 2 rad/s limit cycle remains.
-#   Kp = 0.5: 50 rad/s step: overshoot 9.6 %, rise 0.077 s, 5 % settling 0.14 s, 2 % 0.26 s
-#     (true speed); steady state within +-0.5 rad/s of the setpoint (1.5 rad/s peak to peak,
+#   Kp = 0.5: 50 rad/s step: overshoot 9.6 %, rise 0.077 s, 5 % settling 0.14 s (true
+#     speed); steady state within +-0.8 rad/s of the setpoint (1.1-1.5 rad/s peak to peak,
 #     about two encoder counts per ms), no cycle at the limit after the rise, command std
 #     0.17 Nm (the encoder quantisation times Kp). 100 and back to 50 rad/s alike.
+#     The 2 % settling time (0.19-0.30 s over the three steps) is FRAGILE: the 2 % band
+#     (+-1 rad/s for a 50 rad/s step) is about the size of that ripple, so one ripple peak
+#     more or less moves it by tens of ms; read the 5 % figure, which the ripple cannot reach.
 # No damping is added to the rig: the model stays Table 1.
 schema_version: 1
 name: ma_hori_stable
