@@ -444,6 +444,8 @@ def test_every_shipped_config_builds_a_controller(path) -> None:
         assert len(law.pre.sos) == math.ceil(c["approx_order"] / 2)
         assert math.isclose(law.pre.primed_gain, g(0.0).real, rel_tol=1e-9)
         assert math.isclose(law.pre.feedthrough, g(2.0 / ctrl.period).real, rel_tol=1e-9)
+    elif c["type"] == "pi":  # Kessler's 1/(Ti s): P (if any) and I on the error, no D
+        assert law.kd == 0.0 and law.p_on_error and law.deriv is None and law.pre is None
     else:
         raise AssertionError(f"no check for controller type {c['type']!r}: add one")
     out = ctrl.step(10.0, 0.0)
