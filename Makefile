@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-host test-vcan lint bench venv clean mutation soak
+.PHONY: demo test test-host test-vcan lint bench venv clean mutation soak experiments
 
 venv: $(STAMP)
 
@@ -55,6 +55,14 @@ mutation: $(MUTATION_STAMP)
 SOAK_S ?= 600
 soak: $(STAMP)
 	$(PY) scripts/soak.py --seconds $(SOAK_S)
+
+# Both papers' experiments (not part of `make test`): every run through `hil sim` (lockstep),
+# the MCAPs under logs/experiments/, the figures in docs/figures/reproduction/, one summary
+# JSON per experiment in docs/reproduction/ and docs/reproduction.md regenerated from them.
+# JOBS worker processes (default 2).
+JOBS ?= 2
+experiments: $(STAMP)
+	$(PY) scripts/experiments.py --jobs $(JOBS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .vcan-reports

@@ -1,0 +1,1288 @@
+"""`make experiments`: both papers' experiments through the `hil sim` path, with verdicts.
+
+Every experiment is a shipped config plus overrides (the grid is generated here, a spec, not
+files by hand). Each is written as a YAML config into logs/experiments/configs/ and run by
+`hil sim CONFIG --json` in this process (the real loop, codec and emulator, lockstep) with
+its MCAP under logs/experiments/logs/NAME/. The log is read back through hil/report (the
+true plant speed, the command) for the statistics and the figures. Out:
+
+- docs/reproduction/*.json: one small summary per experiment (no wall-clock field, so a rerun
+  gives the same file) and the design facts and module fit;
+- docs/figures/reproduction/*.png: the papers' figures as this project's figures;
+- docs/reproduction.md: regenerated from the JSON (scripts/reproduction_doc.py).
+
+Usage: python scripts/experiments.py [--only SUBSTRING] [--jobs N] [--no-figures]
+       python scripts/experiments.py --doc-only   (the page from the committed JSON)
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import io
+import json
+import math
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs"
+OUT_LOGS = ROOT / "logs" / "experiments"
+SUMMARIES = ROOT / "docs" / "reproduction"
+FIGURES = ROOT / "docs" / "figures" / "reproduction"
+FIGURE_DPI = 72
+
+# --- the spec ---------------------------------------------------------------------------
+
+#: Ma & Hori's gain sets: (a) as printed in eq. (18) with Kp retuned, (b) eq. (14) (corrected
+#: CDM, docs/papers.md), and the project's retune on the same rig (not the paper's)
+MA_HORI_GAINS = {
+    "paper": {"kp": 18.032, "ki": 72.178, "kd": -0.003},
+    "eq14": {"kp": 0.9754, "ki": 72.178, "kd": -0.00278},
+    "retuned": {"kp": 0.5, "ki": 72.178, "kd": -0.00278},
+}
+MA_HORI_K = (1.0, 0.8, 0.5, 0.2)
+MA_HORI_MEMORY = (5, 100)
+MA_HORI_DURATION_S = 2.0
+MA_HORI_SETPOINT = 50.0
+#: the two loop settings: the shipped defaults (back-calculation Kt = 1/T, 0.2 ms assumed
+#: computation delay) and the one that lets the paper's gains track (no anti-windup, 0.1 ms)
+MA_HORI_SETTINGS = {
+    "shipped": {"timing.computation_delay_s": 0.0002},
+    "tracking": {"timing.computation_delay_s": 0.0001, "limits.anti_windup.method": "none"},
+}
+MA_HORI_DELAYS_S = (0.00001, 0.0001, 0.0002, 0.0005)
+
+DULF_SETPOINTS = (50.0, 100.0, 160.0)
+DULF_OFFSET_PCT = 4.1
+#: the case study's rigs: the DC motor, then the modules added one after another
+DULF_RIGS = {
+    "dc": {},
+    "damp": {"damping_module": True},
+    "damp_bl": {"damping_module": True, "backlash": True},
+    "load_damp_bl": {"damping_module": True, "backlash": True, "inertia_load": True},
+}
+DULF_DURATION_S = {"dc": 4.0, "damp": 4.0, "damp_bl": 4.0, "load_damp_bl": 10.0}
+#: the controllers: Kessler's PI, the FO-PI by the paper's approximant (not split: its DC
+#: gain is finite, hence the offset) and by the split form (a true integrator)
+DULF_CONTROLLERS = {
+    "kessler": ("dulf_kessler_pi.yaml", {}),
+    "fo_crone": ("dulf_dc_motor.yaml", {"controller.split": False}),
+    "fo_split": ("dulf_dc_motor.yaml", {"controller.split": True}),
+}
+#: the published result the unknown module values are fitted to (and only that one)
+FIT_TARGET = {
+    "figure": 9,
+    "controller": "kessler",
+    "setpoint": 100.0,
+    "overshoot_pct": 44.4,
+    "settling_s": 8.0,
+}
+FIT_FACTORS = {  # multipliers of the closed-form seed, load inertia and damping
+    "load": (0.25, 0.5, 0.7, 1.0, 1.4),
+    "damping": (0.0, 0.05, 0.1, 0.25, 0.5),
+}
+MOTOR_INERTIA = 6.0e-5  # the modular servo's ASSUMED J_m (plant_emulator/params.py default)
+ASSUMED_DAMPING = 1.5e-4  # the modular servo's ASSUMED damping module default, Nm s/rad
+
+
+def sensitivity_values(values: dict) -> dict[str, list[tuple[str, float]]]:
+    """Each module value moved alone from the fit (Fig. 9 at 100 rad/s): the fitted load
+    halved and doubled, the damping at the model's assumed default and at the closed-form
+    seed (the fit drives it to the edge of its grid), the assumed backlash at 0.5 and 4 deg."""
+    return {
+        "load_inertia_kg_m2": [
+            ("x0.5", 0.5 * values["load_inertia_kg_m2"]),
+            ("x2", 2.0 * values["load_inertia_kg_m2"]),
+        ],
+        "damping_nm_s_rad": [
+            ("default", ASSUMED_DAMPING),
+            ("seed", fit_seed()["damping_nm_s_rad"]),
+        ],
+        "backlash_deg": [("0.5deg", 0.5), ("4deg", 4.0)],
+    }
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    paper: str
+    base: str
+    overrides: dict = field(default_factory=dict)
+    tags: dict = field(default_factory=dict)
+    duration_s: float = 1.0
+    log: bool = True  # False: `hil sim --no-log`, steps only (the module fit's candidates)
+
+
+def ma_hori_experiments() -> list[Experiment]:
+    """k x L/T x gain set, under the shipped settings; the paper's gains also as tracking."""
+    out = []
+    for setting, extra in MA_HORI_SETTINGS.items():
+        for gains, g in MA_HORI_GAINS.items():
+            if setting == "tracking" and gains != "paper":
+                continue
+            for k in MA_HORI_K:
+                for mem in MA_HORI_MEMORY:
+                    over = {f"controller.{n}": v for n, v in g.items()}
+                    over |= {"controller.k": k, "controller.memory_length": mem, **extra}
+                    tags = {"gains": gains, "k": k, "memory": mem, "setting": setting}
+                    name = f"mh_{gains}_{setting}_k{k:g}_L{mem}"
+                    out.append(
+                        Experiment(
+                            name, "ma_hori", "ma_hori_paper.yaml", over, tags, MA_HORI_DURATION_S
+                        )
+                    )
+    return out + ma_hori_delay_sensitivity()
+
+
+def ma_hori_delay_sensitivity() -> list[Experiment]:
+    """The assumed computation delay moved, k = 0.5, L/T = 100, tracking and retuned gains."""
+    out = []
+    for gains, setting in (("paper", "tracking"), ("retuned", "shipped")):
+        for d in MA_HORI_DELAYS_S:
+            over = {f"controller.{n}": v for n, v in MA_HORI_GAINS[gains].items()}
+            over |= {"controller.k": 0.5, "controller.memory_length": 100}
+            over |= {**MA_HORI_SETTINGS[setting], "timing.computation_delay_s": d}
+            tags = {"gains": gains, "k": 0.5, "memory": 100, "setting": setting, "delay_s": d}
+            name = f"mh_delay_{gains}_{d * 1e6:g}us"
+            out.append(
+                Experiment(name, "ma_hori", "ma_hori_paper.yaml", over, tags, MA_HORI_DURATION_S)
+            )
+    return out
+
+
+def ma_hori_search_hook() -> dict:
+    """HOOK (Ma & Hori case (c)): gains found by `hil design search` (branch sweep). Not on
+    main when this was written: recorded as not run; call its Python API here once merged."""
+    try:
+        import hil.design_search  # noqa: F401  (the name the sweep branch may give it)
+    except ImportError:
+        return {"status": "not run", "reason": "hil design search is not on main yet"}
+    return {"status": "not run", "reason": "hook present, not wired"}
+
+
+def modules_override(rig: str, values: dict) -> dict:
+    """The rig's model section: the DC motor bare, or the modular servo with its modules."""
+    if rig == "dc":
+        return {}
+    over = {"rig.model.type": "modular_servo", **{f"rig.model.{k}": v for k, v in values.items()}}
+    return over | {f"rig.model.{k}": v for k, v in DULF_RIGS[rig].items()}
+
+
+def dulf_experiments(values: dict) -> list[Experiment]:
+    """Every rig x setpoint x controller, without and with the 4.1 % reference offset."""
+    out = []
+    for rig in DULF_RIGS:
+        for sp in DULF_SETPOINTS:
+            for ctl, (base, over) in DULF_CONTROLLERS.items():
+                for off in (0.0, DULF_OFFSET_PCT):
+                    o = {
+                        **over,
+                        **modules_override(rig, values),
+                        "setpoint.steps": [[0.0, sp]],
+                        "setpoint.offset_pct": off,
+                    }
+                    tags = {"rig": rig, "setpoint": sp, "controller": ctl, "offset_pct": off}
+                    name = f"dulf_{rig}_{ctl}_sp{sp:g}_off{off:g}"
+                    out.append(Experiment(name, "dulf", base, o, tags, DULF_DURATION_S[rig]))
+    return out
+
+
+def dulf_sensitivity(values: dict) -> list[Experiment]:
+    """Fig. 9 at 100 rad/s with each fitted or assumed module value moved."""
+    out = []
+    for key, moves in sensitivity_values(values).items():
+        for label, value in moves:
+            v = {**values, key: value}
+            for ctl in ("kessler", "fo_crone"):
+                base, over = DULF_CONTROLLERS[ctl]
+                o = {
+                    **over,
+                    **modules_override("load_damp_bl", v),
+                    "setpoint.steps": [[0.0, 100.0]],
+                    "setpoint.offset_pct": DULF_OFFSET_PCT if ctl == "fo_crone" else 0.0,
+                }
+                tags = {
+                    "rig": "load_damp_bl",
+                    "setpoint": 100.0,
+                    "controller": ctl,
+                    "moved": key,
+                    "label": label,
+                    "value": value,
+                }
+                out.append(
+                    Experiment(
+                        f"dulf_sens_{key}_{label}_{ctl}",
+                        "dulf",
+                        base,
+                        o,
+                        tags,
+                        DULF_DURATION_S["load_damp_bl"],
+                    )
+                )
+    return out
+
+
+# --- running one experiment ---------------------------------------------------------------
+
+
+def set_dotted(d: dict, key: str, value) -> None:
+    *path, last = key.split(".")
+    for p in path:
+        d = d.setdefault(p, {})
+    d[last] = value
+
+
+def build_config(exp: Experiment) -> dict:
+    data = yaml.safe_load((CONFIGS / exp.base).read_text(encoding="utf-8"))
+    data = copy.deepcopy(data)
+    data["bus"] = {"interface": "virtual", "channel": "hil"}
+    data["name"] = exp.name
+    data["description"] = f"make experiments: {exp.base} with {exp.overrides}"[:200]
+    data["duration_s"] = exp.duration_s
+    for k, v in exp.overrides.items():
+        set_dotted(data, k, v)
+    return data
+
+
+def hil_sim_json(config_path: Path, log_dir: Path | None) -> dict:
+    """`hil sim CONFIG --json` in this process: its summary."""
+    from hil.cli import main
+
+    args = ["sim", str(config_path), "--json", "-q"]
+    args += ["--no-log"] if log_dir is None else ["--log-dir", str(log_dir)]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        status = main(args)
+    if status not in (0, None):
+        raise RuntimeError(f"hil sim {config_path} exited {status}: {out.getvalue()[-500:]}")
+    return json.loads(out.getvalue())
+
+
+def window_stats(t, speed, command, saturated, setpoint: float) -> dict:
+    """Statistics of the last half of the run (chaotic traces: these, not the samples)."""
+    n = speed.size
+    half = slice(n // 2, n)
+    m10 = speed[: n // 10 * 10].reshape(-1, 10).mean(axis=1)
+    m10 = m10[m10.size // 2 :]
+    tracks = bool(np.all(np.abs(m10 - setpoint) <= 0.05 * abs(setpoint)))
+    span = float(m10.max() - m10.min())
+    sat_late = float(np.mean(saturated[half]))
+    return {
+        "mean10_last_half": float(m10.mean()),
+        "span10_last_half": span,
+        "saturated_last_half": sat_late,
+        "command_std_last_half": float(np.std(command[half])),
+        "speed_std_last_half": float(np.std(speed[half])),
+        "tracks": tracks,
+        "vibration": bool(span > 0.10 * abs(setpoint) or sat_late > 0.20),
+        "first_order_dev_pct": first_order_deviation(t, speed, setpoint),
+    }
+
+
+def first_order_deviation(t, y, setpoint: float) -> float | None:
+    """Largest |y - first-order step| in % of the setpoint (same final value, same 63 % time)."""
+    y_final = float(np.mean(y[-max(1, y.size // 20) :]))
+    if y_final <= 0:
+        return None
+    idx = np.nonzero(y >= (1 - math.exp(-1)) * y_final)[0]
+    if idx.size == 0 or t[idx[0]] <= t[0]:
+        return None
+    tau = float(t[idx[0]] - t[0])
+    ref = y_final * (1 - np.exp(-(t - t[0]) / tau))
+    return float(np.max(np.abs(y - ref)) / abs(setpoint) * 100.0)
+
+
+def run_experiment(exp: Experiment, out: Path = OUT_LOGS) -> dict:
+    """Write the config, run `hil sim`, read the log back; the deterministic summary (the
+    log's path relative to ``out``)."""
+    cfg_dir = out / "configs"
+    cfg_dir.mkdir(parents=True, exist_ok=True)
+    path = cfg_dir / f"{exp.name}.yaml"
+    path.write_text(yaml.safe_dump(build_config(exp), sort_keys=False), encoding="utf-8")
+    log_dir = out / "logs" / exp.name
+    shutil.rmtree(log_dir, ignore_errors=True)
+    s = hil_sim_json(path, log_dir if exp.log else None)
+    setpoint = float(s["steps_true_speed"][0]["setpoint"])
+    stats, limit = None, None
+    if exp.log:
+        t, speed, command, sat, limit = traces(s)
+        stats = window_stats(t, speed, command, sat, setpoint)
+    return {
+        "name": exp.name,
+        "paper": exp.paper,
+        "base": exp.base,
+        "overrides": exp.overrides,
+        "tags": exp.tags,
+        "duration_s": exp.duration_s,
+        "state": s["state"],
+        "saturation_share": s["saturation_share"],
+        "command_limit": limit,
+        "steps": s["steps_true_speed"],
+        "steps_measured": s["steps"],
+        "stats": stats,
+        "log": str(Path(s["log"]).relative_to(out)) if exp.log else None,
+    }
+
+
+def traces(s: dict):
+    """(t, true speed, command, saturated, limit) from the run's MCAP, read by hil/report."""
+    from hil.report.data import load_run
+
+    run = load_run(s["log"])
+    return (
+        run.t_s,
+        run.plant["motor_speed_rad_s"],
+        run.cycle["command_applied"],
+        run.cycle["saturated"] > 0,
+        float(np.nanmax(run.output_max)),
+    )
+
+
+# --- the Dulf modules: fitted to one published result -------------------------------------
+
+
+def fit_seed() -> dict:
+    """Closed-form seed: with rigid modules the Kessler loop is second order,
+    zeta = (1 + b_d/b_m) / (sqrt 2 sqrt(1 + J_L/J_m)), wn = wn0 / sqrt(1 + J_L/J_m);
+    overshoot and 2 % settling (4/(zeta wn)) of the target give J_L and b_d."""
+    os_ = FIT_TARGET["overshoot_pct"] / 100.0
+    zeta = -math.log(os_) / math.sqrt(math.pi**2 + math.log(os_) ** 2)
+    tau = 0.06025
+    wn0 = 1.0 / (tau * math.sqrt(2.0))
+    zeta_wn = 4.0 / FIT_TARGET["settling_s"]
+    one_l = (zeta * wn0 / zeta_wn) ** 2  # zeta wn = zeta wn0 / sqrt(1 + l)... see docstring
+    one_b = zeta * math.sqrt(2.0) * math.sqrt(one_l)
+    b_m = MOTOR_INERTIA / tau
+    return {
+        "load_inertia_kg_m2": (one_l - 1.0) * MOTOR_INERTIA,
+        "damping_nm_s_rad": max(one_b - 1.0, 0.0) * b_m,
+        "backlash_deg": 2.0,  # ASSUMED default, not fitted
+    }
+
+
+def fit_candidates(seed: dict) -> list[Experiment]:
+    base, over = DULF_CONTROLLERS[FIT_TARGET["controller"]]
+    out = []
+    for fl in FIT_FACTORS["load"]:
+        for fd in FIT_FACTORS["damping"]:
+            v = {
+                **seed,
+                "load_inertia_kg_m2": seed["load_inertia_kg_m2"] * fl,
+                "damping_nm_s_rad": seed["damping_nm_s_rad"] * fd,
+            }
+            o = {
+                **over,
+                **modules_override("load_damp_bl", v),
+                "setpoint.steps": [[0.0, FIT_TARGET["setpoint"]]],
+            }
+            tags = {"fit": True, "values": v}
+            out.append(
+                Experiment(
+                    f"dulf_fit_L{fl:g}_D{fd:g}",
+                    "dulf",
+                    base,
+                    o,
+                    tags,
+                    DULF_DURATION_S["load_damp_bl"],
+                    log=False,
+                )
+            )
+    return out
+
+
+def fit_score(summary: dict) -> float:
+    m = summary["steps"][0]
+    ts = m["settling_time_s"]["2%"]
+    if ts is None:
+        return math.inf
+    e_os = (m["overshoot_pct"] - FIT_TARGET["overshoot_pct"]) / FIT_TARGET["overshoot_pct"]
+    e_ts = (ts - FIT_TARGET["settling_s"]) / FIT_TARGET["settling_s"]
+    return e_os**2 + e_ts**2
+
+
+def fit_modules(pool) -> dict:
+    seed = fit_seed()
+    cands = fit_candidates(seed)
+    results = list(pool.map(run_experiment, cands))
+    scored = sorted(zip(map(fit_score, results), cands, results, strict=True), key=lambda x: x[0])
+    best_score, best, res = scored[0]
+    m = res["steps"][0]
+    return {
+        "target": FIT_TARGET,
+        "seed": seed,
+        "values": best.tags["values"],
+        "score": best_score,
+        "fitted_overshoot_pct": m["overshoot_pct"],
+        "fitted_settling_s": m["settling_time_s"]["2%"],
+        "grid": [
+            {
+                "values": c.tags["values"],
+                "score": sc,
+                "overshoot_pct": r["steps"][0]["overshoot_pct"],
+                "settling_s": r["steps"][0]["settling_time_s"]["2%"],
+            }
+            for sc, c, r in scored
+        ],
+    }
+
+
+# --- design facts (the frequency-domain claims) -------------------------------------------
+
+
+def dulf_loops() -> dict:
+    """Open loops L(jw) of the Dulf designs on 194/(0.06025 s + 1): continuous, and with the
+    sampled loop's delay (one period of synchronous mode plus half a period of the hold)."""
+    from hil.control import approx
+    from hil.control.design import first_order_plant, fopi_response
+
+    kp, ki, a = 0.0016004, 0.044671, 0.95
+    plant = first_order_plant(194.0, 0.06025)
+    crone = approx.crone1(-a, 0.3, 30.0, 2)
+    split = approx.crone1(1.0 - a, 0.3, 30.0, 2)
+    ctl = {
+        "kessler": lambda w: 1.0 / (23.377 * 1j * w),
+        "fo_exact": fopi_response(kp, ki, a),
+        "fo_crone": lambda w: kp + ki * crone.response(w),
+        "fo_split": lambda w: kp + ki * split.response(w) / (1j * w),
+    }
+    return {k: (lambda w, c=c: c(w) * plant(w)) for k, c in ctl.items()}
+
+
+def design_facts() -> dict:
+    from hil.control import approx
+    from hil.control.design import loop_margins
+
+    delay = 1.5e-3
+    out = {}
+    for name, loop in dulf_loops().items():
+        m = loop_margins(loop)
+        md = loop_margins(lambda w, lp=loop: lp(w) * np.exp(-1j * np.asarray(w) * delay))
+        out[name] = {
+            "phase_margin_deg": m.phase_margin_deg,
+            "gain_crossover_rad_s": m.gain_crossover_rad_s,
+            "phase_margin_sampled_deg": md.phase_margin_deg,
+        }
+    crone = approx.crone1(-0.95, 0.3, 30.0, 2)
+    dc = float(abs(crone.response(np.array([1e-9]))[0]))
+    loop_dc = 194.0 * (0.0016004 + 0.044671 * dc)
+    sse = 1.0 / (1.0 + loop_dc)
+    out["fo_crone"] |= {
+        "approximant_dc_gain": dc,
+        "loop_dc_gain": loop_dc,
+        "predicted_sse_pct": 100 * sse,
+        "predicted_sse_with_offset_pct": 100 * (1 - (1 + DULF_OFFSET_PCT / 100) * (1 - sse)),
+    }
+    for k in ("kessler", "fo_split"):
+        out[k] |= {"predicted_sse_pct": 0.0, "predicted_sse_with_offset_pct": -DULF_OFFSET_PCT}
+    return out
+
+
+# --- figures (through hil/report) ----------------------------------------------------------
+
+
+def save_figure(rf, name: str) -> str:
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    path = FIGURES / f"{name}.png"
+    rf.figure.savefig(path, format="png", dpi=FIGURE_DPI)
+    return str(path.relative_to(ROOT))
+
+
+def run_figures(summaries: dict[str, dict], names: list[tuple[str, str]], stem: str) -> list[str]:
+    """Speed and command figures of the named runs overlaid ((experiment, label) pairs)."""
+    from hil.report.data import load_run
+    from hil.report.figures import command_figure, speed_figure
+
+    runs = []
+    for name, label in names:
+        run = load_run(OUT_LOGS / summaries[name]["log"])
+        run.label = label
+        runs.append(run)
+    return [
+        save_figure(speed_figure(runs), f"{stem}_speed"),
+        save_figure(command_figure(runs), f"{stem}_command"),
+    ]
+
+
+def ma_hori_figures(summaries: dict) -> dict[str, list[str]]:
+    out = {}
+    for k in MA_HORI_K:
+        for mem in MA_HORI_MEMORY:
+            names = [
+                (f"mh_paper_tracking_k{k:g}_L{mem}", "paper gains, no AW, 0.1 ms"),
+                (f"mh_eq14_shipped_k{k:g}_L{mem}", "eq. 14 gains"),
+                (f"mh_retuned_shipped_k{k:g}_L{mem}", "Kp 0.5 (retuned)"),
+            ]
+            out[f"k{k:g}_L{mem}"] = run_figures(summaries, names, f"ma_hori_k{k:g}_L{mem}")
+    return out
+
+
+def dulf_figures(summaries: dict) -> dict[str, list[str]]:
+    out = {}
+    for rig in DULF_RIGS:
+        for sp in DULF_SETPOINTS:
+            names = [
+                (f"dulf_{rig}_kessler_sp{sp:g}_off0", "Kessler PI"),
+                (f"dulf_{rig}_fo_crone_sp{sp:g}_off4.1", "FO-PI approximant, 4.1 % offset"),
+                (f"dulf_{rig}_fo_split_sp{sp:g}_off0", "FO-PI split"),
+            ]
+            out[f"{rig}_{sp:g}"] = run_figures(summaries, names, f"dulf_{rig}_sp{sp:g}")
+    return out
+
+
+def bode_figures() -> list[str]:
+    """Dulf's Figs. 3 and 4: the closed and open loops of every realisation (continuous)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    w = np.geomspace(1e-2, 1e3, 800)
+    paths = []
+    for kind in ("open", "closed"):
+        fig = Figure(figsize=(11.0, 6.0), layout="constrained")
+        mag_ax, ph_ax = fig.subplots(2, 1, sharex=True)
+        for name, loop in dulf_loops().items():
+            h = loop(w)
+            h = h / (1 + h) if kind == "closed" else h
+            mag_ax.semilogx(w, 20 * np.log10(np.abs(h)), label=name)
+            ph_ax.semilogx(w, np.degrees(np.unwrap(np.angle(h))), label=name)
+        mag_ax.set_ylabel("magnitude (dB)")
+        ph_ax.set_ylabel("phase (deg)")
+        ph_ax.set_xlabel("frequency (rad/s)")
+        mag_ax.set_title(f"Dulf et al.: {kind}-loop frequency response on 194/(0.06025 s + 1)")
+        for ax in (mag_ax, ph_ax):
+            ax.grid(True, alpha=0.3)
+        mag_ax.legend(fontsize=8)
+        FIGURES.mkdir(parents=True, exist_ok=True)
+        path = FIGURES / f"dulf_bode_{kind}.png"
+        fig.savefig(path, format="png", dpi=FIGURE_DPI)
+        paths.append(str(path.relative_to(ROOT)))
+    return paths
+
+
+# --- verdicts: the rules of the page's header, applied mechanically ---------------------
+
+REPRODUCES, PARTLY, DOES_NOT = "reproduces", "partly", "does not"
+
+
+def verdict_pct(paper: float, ours: float | None) -> str:
+    if ours is None:
+        return DOES_NOT
+    d = abs(ours - paper)
+    if d <= max(2.0, 0.25 * abs(paper)):
+        return REPRODUCES
+    return PARTLY if d <= max(5.0, 0.5 * abs(paper)) else DOES_NOT
+
+
+def verdict_time(paper: float, ours: float | None) -> str:
+    if ours is None:
+        return DOES_NOT
+    r = abs(ours - paper) / paper
+    return REPRODUCES if r <= 0.2 else PARTLY if r <= 0.5 else DOES_NOT
+
+
+def verdict_pm(paper: float, ours: float) -> str:
+    d = abs(ours - paper)
+    return REPRODUCES if d <= 2.0 else PARTLY if d <= 10.0 else DOES_NOT
+
+
+def verdict_sse(paper: float, ours: float) -> str:
+    d = abs(ours - paper)
+    return REPRODUCES if d <= 0.5 else PARTLY if d <= 1.5 else DOES_NOT
+
+
+def verdict_share(holds: list[bool]) -> str:
+    n = sum(holds)
+    return REPRODUCES if n == len(holds) else PARTLY if n > len(holds) / 2 else DOES_NOT
+
+
+VERDICT_RULES = {
+    "pct": verdict_pct,
+    "time": verdict_time,
+    "pm": verdict_pm,
+    "sse": verdict_sse,
+    "share": verdict_share,
+}
+
+
+def row(claim: str, paper, ours, verdict: str, source: str, note: str = "") -> dict:
+    return {
+        "claim": claim,
+        "paper": paper,
+        "ours": ours,
+        "verdict": verdict,
+        "source": source,
+        "note": note,
+    }
+
+
+def metric(s: dict, key: str):
+    """A dotted key of a summary: steps.0.overshoot_pct, stats.tracks, ..."""
+    v = s
+    for part in key.split("."):
+        v = v[int(part)] if isinstance(v, list) else v[part]
+    return v
+
+
+def fmt(x, spec=".3g") -> str:
+    if x is None:
+        return "never"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    return format(x, spec) if isinstance(x, float | int) else str(x)
+
+
+# --- the claims ----------------------------------------------------------------------------
+
+
+def mh(gains: str, setting: str, k: float, mem: int) -> str:
+    return f"mh_{gains}_{setting}_k{k:g}_L{mem}"
+
+
+MH_SETS = (("paper", "shipped"), ("paper", "tracking"), ("eq14", "shipped"), ("retuned", "shipped"))
+
+
+def ma_hori_rows(S: dict) -> list[dict]:
+    rows = []
+    k1 = [mh(g, s, 1.0, m) for g, s in MH_SETS for m in MA_HORI_MEMORY]
+    holds = [S[n]["stats"]["vibration"] for n in k1]
+    rows.append(
+        row(
+            "Fig. 4: integer PID (k = 1) vibrates (unstable minor loop)",
+            "severe vibration",
+            f"{sum(holds)}/{len(holds)} vibrate",
+            verdict_share(holds),
+            "stats.vibration of mh_*_k1_*",
+            "every gain set and setting, both L/T (at k = 1 the GL memory is one step: L/T"
+            " changes nothing)",
+        )
+    )
+    for g, s in MH_SETS:
+        names = [mh(g, s, k, m) for k in MA_HORI_K[1:] for m in MA_HORI_MEMORY]
+        holds = [not S[n]["stats"]["vibration"] for n in names]
+        rows.append(
+            row(
+                f"Figs. 5-10: PID^k (k < 1) suppresses the vibration; {g} gains, {s}",
+                "suppressed",
+                f"{sum(holds)}/{len(holds)} without vibration",
+                verdict_share(holds),
+                f"stats.vibration of mh_{g}_{s}_k0.*",
+                "",
+            )
+        )
+    for g, s in MH_SETS:
+        names = [mh(g, s, k, m) for k in MA_HORI_K[1:] for m in MA_HORI_MEMORY]
+        holds = [S[n]["stats"]["tracks"] for n in names]
+        rows.append(
+            row(
+                f"Figs. 5-10: the speed tracks 50 rad/s; {g} gains, {s}",
+                "tracks",
+                f"{sum(holds)}/{len(holds)} track",
+                verdict_share(holds),
+                f"stats.tracks of mh_{g}_{s}_k0.*",
+                "10 ms mean within 5 %, last half",
+            )
+        )
+    return rows + ma_hori_k_rows(S)
+
+
+def ma_hori_k_rows(S: dict) -> list[dict]:
+    """The ordering of k, k = 0.2's overshoot and the effect of L/T, per gain set."""
+    rows = []
+    for g, s in MH_SETS:
+        holds, shown = [], []
+        for m in MA_HORI_MEMORY:
+            os_ = [S[mh(g, s, k, m)]["steps"][0]["overshoot_pct"] for k in MA_HORI_K[1:]]
+            holds.append(os_[0] > os_[1] > os_[2])
+            shown.append(f"L/T {m}: " + " / ".join(f"{x:.1f}" for x in os_))
+        diverge = [m for m in MA_HORI_MEMORY if S[mh(g, s, 0.8, m)]["stats"]["vibration"]]
+        note = f"k = 0.8 vibrates at L/T {diverge}: no step response to speak of" if diverge else ""
+        rows.append(
+            row(
+                f"ordering of k: overshoot k 0.8 > 0.5 > 0.2; {g} gains, {s}",
+                "0.8 large, 0.2 nearly zero",
+                "; ".join(shown) + " %",
+                verdict_share(holds),
+                "steps.0.overshoot_pct",
+                note,
+            )
+        )
+    for g, s in MH_SETS:
+        vals = [S[mh(g, s, 0.2, m)]["steps"][0]["overshoot_pct"] for m in MA_HORI_MEMORY]
+        holds = [v <= 2.0 for v in vals]
+        rows.append(
+            row(
+                f"k = 0.2: nearly zero overshoot; {g} gains, {s}",
+                "about 0 %",
+                " / ".join(f"{v:.1f}" for v in vals) + " % (L/T 5 / 100)",
+                verdict_share(holds),
+                "steps.0.overshoot_pct of *_k0.2_*",
+                "<= 2 %",
+            )
+        )
+    for g, s in MH_SETS:
+        holds, shown = [], []
+        for k in MA_HORI_K[1:]:
+            a, b = (S[mh(g, s, k, m)]["stats"]["command_std_last_half"] for m in MA_HORI_MEMORY)
+            holds.append(b < a)
+            shown.append(f"k {k:g}: {a:.3g} -> {b:.3g}")
+        sat = [
+            S[mh(g, s, k, m)]["stats"]["saturated_last_half"]
+            for k in MA_HORI_K[1:]
+            for m in MA_HORI_MEMORY
+        ]
+        note = (
+            "mostly at the torque limit: the std is the limit's, not a ripple"
+            if sum(x > 0.5 for x in sat) > len(sat) / 2
+            else ""
+        )
+        rows.append(
+            row(
+                f"L/T 5 -> 100 removes the tiny vibrations; {g} gains, {s}",
+                "they disappear",
+                "; ".join(shown) + " Nm (command std)",
+                verdict_share(holds),
+                "stats.command_std_last_half",
+                note,
+            )
+        )
+    return rows
+
+
+def ma_hori_sensitivity_rows(S: dict) -> list[dict]:
+    rows = []
+    for d in MA_HORI_DELAYS_S:
+        a = S[f"mh_delay_paper_{d * 1e6:g}us"]
+        b = S[f"mh_delay_retuned_{d * 1e6:g}us"]
+        rows.append(
+            row(
+                f"computation delay {d * 1e3:g} ms (k 0.5, L/T 100)",
+                "not stated",
+                f"paper gains (no AW): tracks {fmt(a['stats']['tracks'])}, 10 ms mean "
+                f"{a['stats']['mean10_last_half']:.1f} rad/s; retuned: overshoot "
+                f"{b['steps'][0]['overshoot_pct']:.1f} %, vibration "
+                f"{fmt(b['stats']['vibration'])}",
+                "-",
+                f"mh_delay_*_{d * 1e6:g}us",
+                "the delay is ASSUMED (0.2 ms shipped)",
+            )
+        )
+    return rows
+
+
+def dulf(rig: str, ctl: str, sp: float, off: float | None = None) -> str:
+    off = (DULF_OFFSET_PCT if ctl == "fo_crone" else 0.0) if off is None else off
+    return f"dulf_{rig}_{ctl}_sp{sp:g}_off{off:g}"
+
+
+#: (figure, rig, {controller: (overshoot % per setpoint, settling s per setpoint)})
+PUBLISHED = (
+    (
+        8,
+        "damp_bl",
+        {
+            "kessler": ((20.6, 23.25, 5.1), (1.04, 1.23, 1.927)),
+            "fo_crone": ((1.0, 3.1, 4.5), (0.41, 0.475, 0.602)),
+        },
+    ),
+    (
+        9,
+        "load_damp_bl",
+        {
+            "kessler": ((62.0, 44.4, 0.0), (8.0, 8.0, 3.9)),
+            "fo_crone": ((35.0, 33.5, 0.0), (4.4, 5.05, 3.7)),
+        },
+    ),
+)
+LABEL = {"kessler": "Kessler PI", "fo_crone": "FO-PI", "fo_split": "FO-PI split"}
+
+
+def dulf_design_rows(D: dict) -> list[dict]:
+    rows = [
+        row(
+            "Fig. 4: phase margin, Kessler PI",
+            65.0,
+            D["kessler"]["phase_margin_deg"],
+            verdict_pm(65.0, D["kessler"]["phase_margin_deg"]),
+            "dulf_design.json: kessler.phase_margin_deg",
+            f"sampled loop (1.5 ms delay): {D['kessler']['phase_margin_sampled_deg']:.1f}",
+        )
+    ]
+    for k, what in (
+        ("fo_crone", "the paper's approximant"),
+        ("fo_exact", "exact s^-0.95"),
+        ("fo_split", "split form, crone1(s^0.05)/s"),
+    ):
+        pm = D[k]["phase_margin_deg"]
+        rows.append(
+            row(
+                f"Fig. 4: phase margin, FO-PI ({what})",
+                95.0,
+                pm,
+                verdict_pm(95.0, pm),
+                f"dulf_design.json: {k}.phase_margin_deg",
+                f"sampled loop: {D[k]['phase_margin_sampled_deg']:.1f}",
+            )
+        )
+    return rows
+
+
+def dulf_fig6_rows(S: dict) -> list[dict]:
+    rows = []
+    for ctl, os_p, ts_p in (("kessler", 11.0, 0.502), ("fo_crone", 0.0, 0.450)):
+        n = dulf("dc", ctl, 100.0)
+        m = S[n]["steps"][0]
+        split = S[dulf("dc", "fo_split", 100.0)]["steps"][0]
+        note = (
+            f"split form: {split['overshoot_pct']:.2f} %, {fmt(split['settling_time_s']['2%'])} s"
+            if ctl == "fo_crone"
+            else ""
+        )
+        rows.append(
+            row(
+                f"Fig. 6: overshoot, DC motor, 100 rad/s, {LABEL[ctl]}",
+                os_p,
+                m["overshoot_pct"],
+                verdict_pct(os_p, m["overshoot_pct"]),
+                f"{n}: steps.0.overshoot_pct",
+                note,
+            )
+        )
+        ts = m["settling_time_s"]["2%"]
+        rows.append(
+            row(
+                f"Fig. 6: settling, DC motor, 100 rad/s, {LABEL[ctl]}",
+                ts_p,
+                ts,
+                verdict_time(ts_p, ts),
+                f"{n}: steps.0.settling_time_s.2%",
+                "",
+            )
+        )
+    holds = [
+        S[dulf("dc", "fo_crone", sp)]["steps"][0]["overshoot_pct"] <= 1.0
+        and (S[dulf("dc", "fo_crone", sp)]["stats"]["first_order_dev_pct"] or 99) <= 5.0
+        for sp in DULF_SETPOINTS
+    ]
+    devs = [S[dulf("dc", "fo_crone", sp)]["stats"]["first_order_dev_pct"] for sp in DULF_SETPOINTS]
+    rows.append(
+        row(
+            "Figs. 5-6: the FO-PI step is first-order-like",
+            "first-order-like",
+            "max deviation " + " / ".join(f"{fmt(d)}" for d in devs) + " % of setpoint",
+            verdict_share(holds),
+            "stats.first_order_dev_pct of dulf_dc_fo_crone_*_off4.1",
+            "50 / 100 / 160 rad/s",
+        )
+    )
+    return rows
+
+
+def dulf_offset_rows(S: dict, D: dict) -> list[dict]:
+    rows = []
+    n = dulf("dc", "fo_crone", 100.0, 0.0)
+    e = S[n]["steps"][0]["steady_state_error_pct"]
+    p = D["fo_crone"]["predicted_sse_pct"]
+    rows.append(
+        row(
+            "steady-state error of the FO-PI approximant, no offset (k = 0.95), ours vs the prediction",
+            "an error (no figure)",
+            e,
+            verdict_sse(p, e),
+            f"{n}: steps.0.steady_state_error_pct",
+            f"predicted {p:.2f} % from the approximant's DC gain",
+        )
+    )
+    for ctl in DULF_CONTROLLERS:
+        n = dulf("dc", ctl, 100.0, DULF_OFFSET_PCT)
+        e = S[n]["steps"][0]["steady_state_error_pct"]
+        p = D[ctl]["predicted_sse_with_offset_pct"]
+        rows.append(
+            row(
+                f"4.1 % offset gives zero steady-state error at 100 rad/s: {LABEL[ctl]}",
+                0.0,
+                e,
+                verdict_sse(0.0, e),
+                f"{n}: steps.0.steady_state_error_pct",
+                f"predicted {p:+.2f} % (negative: above the setpoint): "
+                + ("the prediction holds" if abs(e - p) <= 0.5 else "the prediction fails"),
+            )
+        )
+    return rows
+
+
+def dulf_published_rows(S: dict, fit: dict) -> list[dict]:
+    rows = []
+    for fig, rig, per in PUBLISHED:
+        for ctl, (oss, tss) in per.items():
+            for sp, os_p, ts_p in zip(DULF_SETPOINTS, oss, tss, strict=True):
+                n = dulf(rig, ctl, sp)
+                m = S[n]["steps"][0]
+                fitted = (
+                    fig == fit["target"]["figure"]
+                    and ctl == fit["target"]["controller"]
+                    and sp == fit["target"]["setpoint"]
+                )
+                note = "FITTED (the module values are chosen to match this one)" if fitted else ""
+                rows.append(
+                    row(
+                        f"Fig. {fig}: overshoot, {LABEL[ctl]}, {sp:g} rad/s",
+                        os_p,
+                        m["overshoot_pct"],
+                        verdict_pct(os_p, m["overshoot_pct"]),
+                        f"{n}: steps.0.overshoot_pct",
+                        note,
+                    )
+                )
+                ts = m["settling_time_s"]["2%"]
+                rows.append(
+                    row(
+                        f"Fig. {fig}: settling, {LABEL[ctl]}, {sp:g} rad/s",
+                        ts_p,
+                        ts,
+                        verdict_time(ts_p, ts),
+                        f"{n}: steps.0.settling_time_s.2%",
+                        note,
+                    )
+                )
+    return rows
+
+
+def dulf_qualitative_rows(S: dict) -> list[dict]:
+    rows = []
+    b_m = MOTOR_INERTIA / 0.06025
+    dc_gain = 194.0 * b_m / (b_m + S["dulf_module_fit"]["values"]["damping_nm_s_rad"])
+    n = dulf("damp_bl", "kessler", 160.0)
+    sat = S[n]["saturation_share"]
+    rows.append(
+        row(
+            "Fig. 8: at 160 rad/s the Kessler command saturates",
+            "saturated",
+            sat,
+            verdict_share([sat > 0]),
+            f"{n}: saturation_share",
+            f"share of cycles; steady input 160/{dc_gain:.0f} = {160 / dc_gain:.2f} of the 1.0 "
+            "limit (the rig's DC gain with the fitted damping)",
+        )
+    )
+    for rig in DULF_RIGS:
+        holds = []
+        for sp in DULF_SETPOINTS:
+            k = S[dulf(rig, "kessler", sp)]["steps"][0]
+            f = S[dulf(rig, "fo_crone", sp)]["steps"][0]
+            kt, ft = k["settling_time_s"]["2%"], f["settling_time_s"]["2%"]
+            holds.append(
+                f["overshoot_pct"] <= k["overshoot_pct"]
+                and ft is not None
+                and (kt is None or ft <= kt)
+            )
+        rows.append(
+            row(
+                f"FO-PI beats Kessler (overshoot and settling), rig {rig}",
+                "better",
+                f"{sum(holds)}/{len(holds)} setpoints",
+                verdict_share(holds),
+                f"dulf_{rig}_*: steps.0",
+                "FO-PI: approximant with the 4.1 % offset",
+            )
+        )
+    return rows
+
+
+def dulf_sensitivity_rows(S: dict, fit: dict) -> list[dict]:
+    rows = []
+    for key, moves in sensitivity_values(fit["values"]).items():
+        for label, value in moves:
+            km = S[f"dulf_sens_{key}_{label}_kessler"]["steps"][0]
+            om = S[f"dulf_sens_{key}_{label}_fo_crone"]["steps"][0]
+            rows.append(
+                row(
+                    f"Fig. 9, 100 rad/s, {key} = {value:.3g} ({label})",
+                    "Kessler 44.4 % / 8 s; FO-PI 33.5 % / 5.05 s",
+                    f"Kessler {km['overshoot_pct']:.1f} % / {fmt(km['settling_time_s']['2%'])} s;"
+                    f" FO-PI {om['overshoot_pct']:.1f} % / {fmt(om['settling_time_s']['2%'])} s",
+                    "-",
+                    f"dulf_sens_{key}_{label}_*",
+                    "ASSUMED" if key == "backlash_deg" else "fitted value moved",
+                )
+            )
+    return rows
+
+
+# --- the page --------------------------------------------------------------------------
+
+MARKER = "<!-- everything below is generated by scripts/experiments.py from docs/reproduction/ -->"
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| claim | paper | ours | verdict | source (docs/reproduction/) | note |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        cells = [
+            r["claim"],
+            fmt(r["paper"], ".4g"),
+            fmt(r["ours"], ".4g"),
+            f"**{r['verdict']}**",
+            f"`{r['source']}`",
+            r["note"],
+        ]
+        lines.append("| " + " | ".join(str(c).replace("|", "/") for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def figure_block(paths: dict[str, list[str]]) -> str:
+    out = []
+    for key, ps in paths.items():
+        out.append(f"**{key}**\n")
+        out.extend(f"![{Path(p).stem}](figures/reproduction/{Path(p).name})" for p in ps)
+        out.append("")
+    return "\n".join(out)
+
+
+def load_summaries() -> dict[str, dict]:
+    return {p.stem: json.loads(p.read_text()) for p in sorted(SUMMARIES.glob("*.json"))}
+
+
+def all_rows(S: dict) -> dict[str, list[dict]]:
+    D, fit = S["dulf_design"], S["dulf_module_fit"]
+    return {
+        "ma_hori": ma_hori_rows(S),
+        "ma_hori_sensitivity": ma_hori_sensitivity_rows(S),
+        "dulf_design": dulf_design_rows(D),
+        "dulf_fig6": dulf_fig6_rows(S),
+        "dulf_offset": dulf_offset_rows(S, D),
+        "dulf_published": dulf_published_rows(S, fit),
+        "dulf_qualitative": dulf_qualitative_rows(S),
+        "dulf_sensitivity": dulf_sensitivity_rows(S, fit),
+    }
+
+
+def sections(S: dict, tables: dict[str, str], closing: str, figs: dict[str, str]) -> str:
+    """The page below the header: how it was run, the tables, the figures, the closing note."""
+    idx, fit, D = S["index"], S["dulf_module_fit"], S["dulf_design"]
+    v = fit["values"]
+    b_m = MOTOR_INERTIA / 0.06025
+    hook = idx["search_hook"]
+    damping_note = (
+        ". The fit drives the damping to 0, the edge of its grid: the published overshoot "
+        "needs less damping than any damping module has, so the '+ damping' rigs below carry "
+        "no extra damping (the sensitivity table puts the model's assumed default back)"
+        if v["damping_nm_s_rad"] == 0
+        else ""
+    )
+    return f"""
+## How it was run
+
+`make experiments` ran {idx["experiments"]} experiments (plus {len(fit["grid"])} runs of the
+module fit) on {idx["jobs"]} worker processes in {idx["wall_s"] / 60:.1f} min of wall time
+{idx.get("note", "")},
+each one `hil sim CONFIG --json` on a config generated from a shipped one
+(`scripts/experiments.py`, the spec; the configs land in `logs/experiments/configs/`, the
+MCAPs in `logs/experiments/logs/`, both git-ignored). Statistics and figures are read back
+from the MCAPs through `hil/report`. Speeds are the emulator's true motor speed.
+
+Assumed values (the papers do not give them), each with a sensitivity table below:
+the Ma & Hori computation delay (0.2 ms in the shipped configs; the paper gives none) and the
+Dulf modules (every module value of `plant_emulator/params.py:ModularServoParams`).
+
+## Ma & Hori: PID^k on the three-inertia rig with backlash
+
+Grid: k in {{1, 0.8, 0.5, 0.2}} x L/T in {{5, 100}} x gains (a) the paper's
+(Kp 18.032, Ki 72.178, Kd -0.003, as printed), (b) eq. (14) (0.9754, 72.178, -0.00278), and
+the project's retune (Kp 0.5, `ma_hori_stable.yaml`, not the paper's), T = 1 ms, torque limit
+3.84 Nm, a 50 rad/s step, {MA_HORI_DURATION_S:g} s. "shipped": the loop as the shipped
+configs run it (back-calculation anti-windup Kt = 1/T, 0.2 ms delay); "tracking": no
+anti-windup and 0.1 ms delay, the setting in which the paper's gains track
+(`configs/ma_hori_paper_tracking.yaml`).
+
+{tables["ma_hori"]}
+
+Why the paper's gains do not hold the rig: a rigid body alone needs Kp < 2J/T = 14 at
+T = 1 ms (J = 0.007 kg m^2) and Kp = 18.032 is above it, so in SI units on Table 1 the loop
+chatters between the torque limits whatever k is (docs/papers.md, "Kp = 18.032 and the torque
+limit"). Whether the chattering loop still tracks on average depends on two choices that are
+not the paper's: back-calculation with Kt = 1/T resets the integral in every saturated cycle
+(the speed then never rises), and the assumed delay (at 0.2 ms even without anti-windup the
+loop runs away). The paper's smooth traces cannot come out of its own Table 1 model at
+its own Kp; a damped rig or other units would be needed, and the paper gives neither.
+
+Sensitivity to the assumed computation delay:
+
+{tables["ma_hori_sensitivity"]}
+
+Case (c), gains found by `hil design search`: **{hook["status"]}** ({hook["reason"]}). The
+hook is `scripts/experiments.py:ma_hori_search_hook`; wire the search's Python API there once
+the sweep branch is on main.
+
+Figures (paper Figs. 4-10: one per k and L/T, the three gain sets overlaid):
+
+{figs["ma_hori"]}
+
+## Dulf, Şuşcă & Kovács: FO-PI against Kessler's PI on the modular servo
+
+Rigs: the DC motor 194/(0.06025 s + 1); + damping module; + damping + backlash; + inertia
+load + damping + backlash. Setpoints 50, 100, 160 rad/s. Controllers: Kessler's PI
+1/(23.377 s) (`configs/dulf_kessler_pi.yaml`); the FO-PI 0.0016 + 0.0447/s^0.95 by the
+paper's second-order CRONE approximant (`split: false`) and by the split form
+Kp + Ki crone1(s^0.05)/s (`split: true`, `configs/dulf_dc_motor.yaml`); each without and with
+the 4.1 % reference offset. "FO-PI" in the published rows is the paper's set-up: the
+approximant with the offset; Kessler's PI runs without the offset (it has a true integrator).
+Settling: 2 % band.
+
+### The module values: fitted to one published result
+
+Fitted to **Fig. {fit["target"]["figure"]}, Kessler PI at {fit["target"]["setpoint"]:g} rad/s**
+(overshoot {fit["target"]["overshoot_pct"]} %, settling {fit["target"]["settling_s"]} s) and
+to nothing else: a closed-form seed (with rigid modules the Kessler loop is second order:
+zeta = (1 + b_d/b_m)/(sqrt 2 sqrt(1 + J_L/J_m)), wn = wn0/sqrt(1 + J_L/J_m)), then a 5 x 5
+grid of runs around it. Result: load inertia {v["load_inertia_kg_m2"]:.3g} kg m^2
+({v["load_inertia_kg_m2"] / MOTOR_INERTIA:.1f} J_m), damping {v["damping_nm_s_rad"]:.3g} Nm s/rad
+({v["damping_nm_s_rad"] / b_m:.2f} b_m), backlash {v["backlash_deg"]:g} deg (ASSUMED, not
+fitted){damping_note}; the fitted run gives {fit["fitted_overshoot_pct"]:.1f} % and
+{fmt(fit["fitted_settling_s"])} s. J_m = {MOTOR_INERTIA:g} kg m^2 is the model's ASSUMED default.
+Every other published number below is a validation. Grid and scores:
+`docs/reproduction/dulf_module_fit.json`.
+
+### Design (frequency domain, continuous loop; Figs. 3-4)
+
+{tables["dulf_design"]}
+
+The paper's 95 deg belongs to its approximant, not to the controller it designed: the exact
+FO-PI has {D["fo_exact"]["phase_margin_deg"]:.2f} deg, the split form (what
+`dulf_dc_motor.yaml` runs) {D["fo_split"]["phase_margin_deg"]:.2f} deg.
+
+![dulf_bode_open](figures/reproduction/dulf_bode_open.png)
+![dulf_bode_closed](figures/reproduction/dulf_bode_closed.png)
+
+### DC motor alone (Fig. 6) and the first-order-like response (Fig. 5)
+
+{tables["dulf_fig6"]}
+
+### Steady-state error and the 4.1 % offset
+
+Prediction: the approximant's DC gain is {D["fo_crone"]["approximant_dc_gain"]:.4g}
+(loop DC gain {D["fo_crone"]["loop_dc_gain"]:.4g}), so without the offset the error is
+1/(1 + {D["fo_crone"]["loop_dc_gain"]:.4g}) = {D["fo_crone"]["predicted_sse_pct"]:.2f} %; the
+4.1 % offset turns it into {D["fo_crone"]["predicted_sse_with_offset_pct"]:+.2f} % (the speed
+settles above the setpoint). On a true integrator (Kessler, the split form) the error is zero
+without the offset and the offset puts the speed 4.1 % above the setpoint.
+
+{tables["dulf_offset"]}
+
+### Damping, backlash, inertia load (Figs. 7-9)
+
+{tables["dulf_published"]}
+
+{tables["dulf_qualitative"]}
+
+Sensitivity of Fig. 9 at 100 rad/s to the module values (each moved alone from the fit):
+
+{tables["dulf_sensitivity"]}
+
+Figures (paper Figs. 6-9: per rig and setpoint, Kessler, FO-PI with the offset, split FO-PI):
+
+{figs["dulf"]}
+
+## Corrections made on the way
+
+- `configs/dulf_dc_motor.yaml` said it runs "the paper's second-order CRONE approximant"; with
+  `split: true` it runs Kp + Ki crone1(s^0.05)/s, PM {D["fo_split"]["phase_margin_deg"]:.2f}
+  deg (near the exact {D["fo_exact"]["phase_margin_deg"]:.2f}), not the approximant's
+  {D["fo_crone"]["phase_margin_deg"]:.2f} deg. The comment now says so.
+- `configs/ma_hori_stable.yaml`: its 2 % settling time is fragile (the 2 % band, 1 rad/s at
+  50 rad/s, is about the size of the steady ripple the encoder quantisation leaves); the
+  comment says so and quotes the 5 % figure beside it.
+- `configs/ma_hori_paper.yaml` never tracks, and its comment now says why (back-calculation
+  Kt = 1/T, the assumed 0.2 ms delay); `configs/ma_hori_paper_tracking.yaml` is the
+  configuration that chatters but tracks.
+
+## Closing note: every claim and its verdict
+
+{closing}
+"""
+
+
+def render(S: dict) -> str:
+    head = (ROOT / "docs" / "reproduction.md").read_text(encoding="utf-8").split(MARKER)[0]
+    rows = all_rows(S)
+    tables = {k: table(v) for k, v in rows.items()}
+    closing = "\n".join(
+        f"- {r['claim']}: **{r['verdict']}**"
+        for v in rows.values()
+        for r in v
+        if r["verdict"] != "-"
+    )
+    figs = S["index"]["figures"]
+    body = sections(S, tables, closing, {k: figure_block(v) for k, v in figs.items()})
+    return head.rstrip() + "\n\n" + MARKER + "\n\n" + body.strip() + "\n"
+
+
+def write_json(name: str, data: dict) -> None:
+    from hil.commands.common import finite
+
+    SUMMARIES.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(finite(data), indent=1, sort_keys=True, allow_nan=False)
+    (SUMMARIES / f"{name}.json").write_text(text + "\n", encoding="utf-8")
+
+
+def run_all(jobs: int, only: str | None, figures: bool) -> None:
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(jobs) as pool:
+        fit = fit_modules(pool) if not only else load_summaries()["dulf_module_fit"]
+        write_json("dulf_module_fit", fit)
+        values = fit["values"]
+        exps = ma_hori_experiments() + dulf_experiments(values) + dulf_sensitivity(values)
+        exps = [e for e in exps if not only or only in e.name]
+        for s in pool.map(run_experiment, exps):
+            write_json(s["name"], s)
+    write_json("dulf_design", design_facts())
+    S = load_summaries()
+    index = S.get("index", {"figures": {}})
+    if figures:
+        index["figures"] = {
+            "ma_hori": ma_hori_figures(S),
+            "dulf": dulf_figures(S),
+            "dulf_bode": {"bode": bode_figures()},
+        }
+    parts = {} if not only else index.get("parts", {})  # a whole run, or the reruns of parts
+    if not only:
+        index.pop("note", None)  # a note on how an earlier run was made
+    parts[only or "all"] = {
+        "experiments": len(exps),
+        "jobs": jobs,
+        "wall_s": time.perf_counter() - t0,
+    }
+    index |= {"parts": parts, "search_hook": ma_hori_search_hook()}
+    index["experiments"] = sum(p["experiments"] for p in parts.values())
+    index["wall_s"] = sum(p["wall_s"] for p in parts.values())
+    index["jobs"] = jobs
+    write_json("index", index)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--only", help="run only the experiments whose name contains this")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--doc-only", action="store_true", help="regenerate the page only")
+    a = p.parse_args(argv)
+    if not a.doc_only:
+        run_all(a.jobs, a.only, not a.no_figures)
+    (ROOT / "docs" / "reproduction.md").write_text(render(load_summaries()), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    sys.exit(main())
