@@ -1,0 +1,197 @@
+"""docs/reproduction.md against the committed summaries in docs/reproduction/, and reruns.
+
+- every number the page's tables quote with a single source (``NAME: key.path``) is the
+  value in that summary, to the 4 significant digits the page prints;
+- every verdict of a numeric row follows the header's thresholds, recomputed here from the
+  header's own rule (typed independently of scripts/experiments.py);
+- the closing note lists each claim with the same verdict as its table row;
+- rerunning one Dulf experiment (DC motor, split FO-PI, 100 rad/s, 4 s simulated) through
+  `hil sim` gives its committed summary exactly; one Ma & Hori experiment (retuned gains,
+  k = 0.5, L/T = 100, 2 s) within the stated tolerances on its statistics (the undamped rig
+  with backlash is chaotic: its traces depend on the last bit of floating point).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import re
+import sys
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGE = ROOT / "docs" / "reproduction.md"
+SUMMARIES = ROOT / "docs" / "reproduction"
+#: tolerances for a chaotic rerun (another CPU, another libm): statistics, not samples
+MA_HORI_TOLERANCE = {
+    "mean10_last_half": 0.5,  # rad/s
+    "command_std_last_half": 0.05,  # Nm
+    "overshoot_pct": 2.0,  # points
+    "saturation_share": 0.02,
+}
+
+
+@cache
+def experiments():
+    spec = importlib.util.spec_from_file_location(
+        "experiments", ROOT / "scripts" / "experiments.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("experiments", mod)  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@cache
+def summary(name: str) -> dict:
+    return json.loads((SUMMARIES / f"{name}.json").read_text(encoding="utf-8"))
+
+
+def lookup(data, key: str):
+    for part in key.split("."):
+        data = data[int(part)] if isinstance(data, list) else data[part]
+    return data
+
+
+def table_rows() -> list[dict]:
+    """The rows of every claim table: | claim | paper | ours | verdict | source | note |."""
+    rows = []
+    for line in PAGE.read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 6 and cells[4].startswith("`") and cells[3].startswith("**"):
+            claim, paper, ours, verdict, source, note = cells
+            rows.append(
+                {
+                    "claim": claim,
+                    "paper": paper,
+                    "ours": ours,
+                    "verdict": verdict.strip("*"),
+                    "source": source.strip("`"),
+                    "note": note,
+                }
+            )
+    return rows
+
+
+def single_source(source: str) -> tuple[str, str] | None:
+    m = re.fullmatch(r"([\w.]+?)(?:\.json)?: ([\w.%]+)", source)
+    return (m[1], m[2]) if m else None
+
+
+def number(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def test_the_page_has_tables() -> None:
+    rows = table_rows()
+    assert len(rows) > 40, len(rows)
+    assert sum(single_source(r["source"]) is not None for r in rows) > 30
+
+
+def test_every_single_source_number_is_the_summarys() -> None:
+    checked = 0
+    for r in table_rows():
+        src = single_source(r["source"])
+        if src is None:
+            continue
+        value = lookup(summary(src[0]), src[1])
+        if r["ours"] == "never":
+            assert value is None, (r, value)
+        elif isinstance(value, int | float):
+            assert math.isclose(float(r["ours"]), value, rel_tol=1e-3, abs_tol=1e-12), (r, value)
+        checked += 1
+    assert checked > 30
+
+
+def threshold_verdict(claim: str, paper: float, ours: float | None) -> str | None:
+    """The header's rules, by the kind of quantity the claim names."""
+    if ours is None:
+        return "does not"
+    d = abs(ours - paper)
+    if "overshoot" in claim:
+        lo, hi = max(2.0, 0.25 * abs(paper)), max(5.0, 0.5 * abs(paper))
+    elif "settling" in claim:
+        d, lo, hi = d / paper, 0.2, 0.5
+    elif "phase margin" in claim:
+        lo, hi = 2.0, 10.0
+    elif "steady-state error" in claim:
+        lo, hi = 0.5, 1.5
+    else:
+        return None
+    return "reproduces" if d <= lo else "partly" if d <= hi else "does not"
+
+
+def test_numeric_verdicts_follow_the_header_thresholds() -> None:
+    checked = 0
+    for r in table_rows():
+        paper = number(r["paper"])
+        ours = None if r["ours"] == "never" else number(r["ours"])
+        if paper is None or (ours is None and r["ours"] != "never"):
+            continue
+        want = threshold_verdict(r["claim"], paper, ours)
+        if want is not None:
+            assert r["verdict"] == want, r
+            checked += 1
+    assert checked > 30
+
+
+def test_closing_note_lists_each_claim_with_its_verdict() -> None:
+    text = PAGE.read_text(encoding="utf-8").split("## Closing note", 1)[1]
+    for r in table_rows():
+        if r["verdict"] != "-":
+            assert f"- {r['claim']}: **{r['verdict']}**" in text, r["claim"]
+
+
+def test_the_thresholds_header_is_the_committed_one() -> None:
+    """The header (fixed before the runs) is kept verbatim above the generated part."""
+    head = PAGE.read_text(encoding="utf-8").split(experiments().MARKER)[0]
+    assert "## Verdict thresholds (fixed before the runs)" in head
+    assert "| overshoot (%) | \\|ours - paper\\| <= max(2 points, 25 % of paper)" in head
+
+
+def _experiment(name: str):
+    exps = experiments().ma_hori_experiments() + experiments().dulf_experiments(
+        summary("dulf_module_fit")["values"]
+    )
+    (exp,) = [e for e in exps if e.name == name]
+    return exp
+
+
+def test_rerun_of_a_dulf_experiment_gives_its_summary_exactly(tmp_path: Path) -> None:
+    name = "dulf_dc_fo_split_sp100_off0"
+    got = experiments().run_experiment(_experiment(name), tmp_path)
+    want = summary(name)
+    got = json.loads(json.dumps(got))  # the JSON form (tuples as lists)
+    got.pop("log"), want.pop("log")
+    assert got == want
+
+
+def test_rerun_of_a_ma_hori_experiment_within_tolerance(tmp_path: Path) -> None:
+    name = "mh_retuned_shipped_k0.5_L100"
+    got = experiments().run_experiment(_experiment(name), tmp_path)
+    want = summary(name)
+    for key in ("mean10_last_half", "command_std_last_half"):
+        assert abs(got["stats"][key] - want["stats"][key]) <= MA_HORI_TOLERANCE[key], key
+    assert got["stats"]["tracks"] == want["stats"]["tracks"]
+    assert got["stats"]["vibration"] == want["stats"]["vibration"]
+    d = abs(got["steps"][0]["overshoot_pct"] - want["steps"][0]["overshoot_pct"])
+    assert d <= MA_HORI_TOLERANCE["overshoot_pct"]
+    d = abs(got["saturation_share"] - want["saturation_share"])
+    assert d <= MA_HORI_TOLERANCE["saturation_share"]
+
+
+@pytest.mark.parametrize(
+    ("paper", "ours", "want"),
+    [(10.0, 12.5, "reproduces"), (10.0, 15.0, "partly"), (10.0, 15.1, "does not")],
+)
+def test_threshold_rule_itself(paper: float, ours: float, want: str) -> None:
+    """The independent rule agrees with the script's at the band edges (overshoot)."""
+    assert threshold_verdict("overshoot", paper, ours) == want
+    assert experiments().verdict_pct(paper, ours) == want
