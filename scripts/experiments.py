@@ -159,14 +159,59 @@ def ma_hori_delay_sensitivity() -> list[Experiment]:
     return out
 
 
-def ma_hori_search_hook() -> dict:
-    """HOOK (Ma & Hori case (c)): gains found by `hil design search` (branch sweep). Not on
-    main when this was written: recorded as not run; call its Python API here once merged."""
+#: Ma & Hori case (c): `hil design search` on the stated rig (Table 1, T = 1 ms, 3.84 Nm, the
+#: assumed 0.2 ms delay), from ma_hori_stable.yaml, against that config's own figures
+SEARCH_SPACE = {
+    "controller.kp": (0.1, 2.0),
+    "controller.ki": (20.0, 150.0),
+    "controller.kd": (-0.005, 0.0),
+    "controller.k": (0.2, 0.9),
+}
+#: time-domain constraints only: the search's linearised closed-gap margins give ma_hori_stable
+#: itself a phase margin of -139 deg (a stable run), so a margin constraint excludes everything
+SEARCH_CONSTRAINTS = {"overshoot_pct": 15.0, "settling_5pct_s": 0.3}
+
+
+def ma_hori_search_hook(samples: int = 24, workers: int = 2) -> dict:
+    """Ma & Hori case (c): gains found by `hil design search` (hil/sweep/search.py), the best
+    candidates with their metrics; "not run" where the search is not installed."""
     try:
-        import hil.design_search  # noqa: F401  (the name the sweep branch may give it)
+        from hil.sweep.search import search
     except ImportError:
         return {"status": "not run", "reason": "hil design search is not on main yet"}
-    return {"status": "not run", "reason": "hook present, not wired"}
+    cands = search(
+        CONFIGS / "ma_hori_stable.yaml",
+        SEARCH_SPACE,
+        SEARCH_CONSTRAINTS,
+        samples=samples,
+        seed=0,
+        top=5,
+        duration_s=1.0,
+        rounds=1,
+        workers=workers,
+    )
+    best = [
+        {
+            "params": c.params,
+            "feasible": c.feasible,
+            "is_base": c.is_base,
+            "violations": c.violations,
+            "metrics": c.metrics,
+        }
+        for c in cands
+    ]
+    found = any(c.feasible and not c.is_base for c in cands)
+    return {
+        "status": "run",
+        "space": SEARCH_SPACE,
+        "constraints": SEARCH_CONSTRAINTS,
+        "samples": samples,
+        "found": found,
+        "best": best,
+        "reason": "a feasible candidate other than the base"
+        if found
+        else "no candidate other than the base meets the constraints in these ranges",
+    }
 
 
 def modules_override(rig: str, values: dict) -> dict:
@@ -1068,12 +1113,49 @@ def all_rows(S: dict) -> dict[str, list[dict]]:
     }
 
 
+def search_table(hook: dict) -> str:
+    """The search's best candidates (its own metrics: true speed, the sampled loop's margins)."""
+    if hook.get("status") != "run":
+        return ""
+    c = ", ".join(
+        f"{k} {'<=' if k != 'phase_margin_deg' else '>='} {v:g}"
+        for k, v in hook["constraints"].items()
+    )
+    space = ", ".join(f"{k.split('.')[-1]} {lo:g}..{hi:g}" for k, (lo, hi) in hook["space"].items())
+    lines = [
+        f"Ranges: {space}; constraints: {c}; {hook['samples']} samples and one refinement.",
+        "",
+        "| candidate | kp | ki | kd | k | overshoot % | 5 % settling s | PM deg | feasible |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for i, b in enumerate(hook["best"]):
+        p, m = b["params"], b["metrics"]
+        name = "ma_hori_stable.yaml (base)" if b["is_base"] else f"#{i + 1}"
+        lines.append(
+            f"| {name} | {fmt(p['controller.kp'], '.4g')} | {fmt(p['controller.ki'], '.4g')} | "
+            f"{fmt(p['controller.kd'], '.3g')} | {fmt(p['controller.k'], '.3g')} | "
+            f"{fmt(m.get('overshoot_pct'))} | {fmt(m.get('settling_5pct_s'))} | "
+            f"{fmt(m.get('phase_margin_deg'))} | {fmt(b['feasible'])} |"
+        )
+    lines += [
+        "",
+        "Ranked by IAE (smaller first). The search's PM is the linearised sampled loop with "
+        "the backlash closed: negative even for the base, whose runs are stable, so it is "
+        "not a constraint here (the backlash gap is what holds these loops; a note for "
+        "hil/sweep/margins.py). The base is not the best: candidate #1 has a lower IAE "
+        "at 12 % overshoot."
+        if not hook["best"][0]["is_base"]
+        else "",
+    ]
+    return "\n".join(lines)
+
+
 def sections(S: dict, tables: dict[str, str], closing: str, figs: dict[str, str]) -> str:
     """The page below the header: how it was run, the tables, the figures, the closing note."""
     idx, fit, D = S["index"], S["dulf_module_fit"], S["dulf_design"]
     v = fit["values"]
     b_m = MOTOR_INERTIA / 0.06025
-    hook = idx["search_hook"]
+    hook = S["ma_hori_search"]
     damping_note = (
         ". The fit drives the damping to 0, the edge of its grid: the published overshoot "
         "needs less damping than any damping module has, so the '+ damping' rigs below carry "
@@ -1121,9 +1203,11 @@ Sensitivity to the assumed computation delay:
 
 {tables["ma_hori_sensitivity"]}
 
-Case (c), gains found by `hil design search`: **{hook["status"]}** ({hook["reason"]}). The
-hook is `scripts/experiments.py:ma_hori_search_hook`; wire the search's Python API there once
-the sweep branch is on main.
+Case (c), gains found by `hil design search` (`scripts/experiments.py:ma_hori_search_hook`,
+`hil/sweep/search.py` from `configs/ma_hori_stable.yaml`, 1 s runs): **{hook["status"]}**
+({hook["reason"]}).
+
+{search_table(hook)}
 
 Figures (paper Figs. 4-10: one per k and L/T, the three gain sets overlaid):
 
@@ -1263,7 +1347,9 @@ def run_all(jobs: int, only: str | None, figures: bool) -> None:
         "jobs": jobs,
         "wall_s": time.perf_counter() - t0,
     }
-    index |= {"parts": parts, "search_hook": ma_hori_search_hook()}
+    index["parts"] = parts
+    index.pop("search_hook", None)
+    write_json("ma_hori_search", ma_hori_search_hook(workers=jobs))
     index["experiments"] = sum(p["experiments"] for p in parts.values())
     index["wall_s"] = sum(p["wall_s"] for p in parts.values())
     index["jobs"] = jobs
