@@ -1143,7 +1143,7 @@ def search_table(hook: dict) -> str:
         "the backlash closed: negative even for the base, whose runs are stable, so it is "
         "not a constraint here (the backlash gap is what holds these loops; a note for "
         "hil/sweep/margins.py). The base is not the best: candidate #1 has a lower IAE "
-        "at 12 % overshoot."
+        f"at {hook['best'][0]['metrics']['overshoot_pct']:.0f} % overshoot."
         if not hook["best"][0]["is_base"]
         else "",
     ]
