@@ -165,12 +165,14 @@ def run_sim(
     )
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     true_speed = array("d")
+    keep_traces = serve is None  # a served run may last days: no per-cycle arrays
     #: where a plant state goes: the loop's cycle batch once the loop exists (one hand-off
     #: per cycle carries it with the cycle's frames and record; states come only in cycles)
     add = [lambda topic, rec, t: sink.put_wait(topic, rec, t, 1.0)]
 
     def on_state(rec: dict) -> None:
-        true_speed.append(rec.get("motor_speed_rad_s", math.nan))
+        if keep_traces:
+            true_speed.append(rec.get("motor_speed_rad_s", math.nan))
         t = None if wall_clock else round(rec["plant_time_s"] * 1e9)  # the file's time base
         add[0](PLANT_STATE, rec, t)
 
@@ -192,7 +194,7 @@ def run_sim(
             dry_run=dry_run,
             ramp_at_end=wall_clock,  # lockstep ends at its duration, as the papers' runs do
             desk=OperatorDesk() if serve is not None else None,
-            keep_traces=serve is None,
+            keep_traces=keep_traces,
             notifier=notifier,
         )
         add[0] = loop.add_record
