@@ -52,11 +52,19 @@ $(MUTATION_STAMP): $(STAMP) pyproject.toml
 mutation: $(MUTATION_STAMP)
 	$(PY) scripts/mutation.py $(GROUPS)
 
-# A soak of the operated daemon (not part of `make test`): SOAK_S seconds of
-# `hil sim --wall-clock` through `hil ctl`, resident memory watched (scripts/soak.py).
-SOAK_S ?= 600
+# A soak (a benchmark, not part of `make test`, docs/benchmarks.md "Soak"): SOAK_S seconds
+# (an hour) of `hil sim --wall-clock` at 1 kHz through `hil ctl`, the log read back for lost
+# records, faults, the RSS slope, timing per 5-minute window and the seq wrap
+# (scripts/soak.py; SOAK_CONFIG, SOAK_JSON=--json); then the fuzz tests with the long
+# profile (10 000 examples per input where a test is cheap enough, 50x its CI count else).
+SOAK_S ?= 3600
+SOAK_CONFIG ?= scripts/soak.yaml
+SOAK_JSON ?=
 soak: $(STAMP)
-	$(PY) scripts/soak.py --seconds $(SOAK_S)
+	nice -n 10 $(PY) scripts/soak.py --seconds $(SOAK_S) --config $(SOAK_CONFIG) $(SOAK_JSON)
+	HYPOTHESIS_PROFILE=long nice -n 10 $(PY) -m pytest -q -p no:cacheprovider --timeout 14400 \
+		tests/test_fuzz_config.py tests/test_fuzz_frames.py tests/test_fuzz_mcap.py \
+		tests/test_fuzz_mcap_commands.py tests/test_ctl_fuzz.py
 
 # Both papers' experiments (not part of `make test`): every run through `hil sim` (lockstep),
 # the MCAPs under logs/experiments/, the figures in docs/figures/reproduction/, one summary

@@ -35,7 +35,10 @@ if PROFILE not in ("ci", "long"):
     raise ValueError(f"HYPOTHESIS_PROFILE = {PROFILE!r}: allowed are 'ci' and 'long'")
 
 
-def fuzz(examples: int) -> settings:
-    """Settings for one fuzz test: ``examples`` in CI, :data:`LONG_FACTOR` times that long."""
-    scale = LONG_FACTOR if PROFILE == "long" else 1
-    return settings(settings.get_profile(PROFILE), max_examples=examples * scale)
+def fuzz(examples: int, long: int | None = None) -> settings:
+    """Settings for one fuzz test: ``examples`` in CI, :data:`LONG_FACTOR` times that (or
+    ``long``, when given: a test cheap enough for `make soak`'s 10 000) under ``long``."""
+    if PROFILE != "long":
+        return settings(settings.get_profile(PROFILE), max_examples=examples)
+    n = examples * LONG_FACTOR if long is None else long
+    return settings(settings.get_profile(PROFILE), max_examples=n)

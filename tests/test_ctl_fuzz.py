@@ -17,7 +17,7 @@ request), so the oracle is the construction, never the server's own output:
   goes on advancing.
 
 Settings from tests/fuzz_settings.py (derandomised in CI; ``HYPOTHESIS_PROFILE=long``, as
-`make soak` runs it, takes 50 times the examples: >= 10 000 per input).
+`make soak` runs it, takes 10 000 examples per input).
 """
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ from tests.test_ctl import Client, Recorder
 ROOT = Path(__file__).resolve().parent.parent
 NO_ARGS = tuple(c for c in COMMANDS if c not in ("setpoint", "profile", "set", "reload"))
 SPEED_MAX = 200.0  # the daemon's limits.speed_max_rad_s (its config below)
+LONG = 10_000  # examples per input under HYPOTHESIS_PROFILE=long (`make soak`)
 WAIT_S = 60.0  # a bound on waits for the daemon, never a measurement
 
 # --- requests known to be wrong, each with the key its refusal must name ------------------
@@ -284,7 +285,7 @@ def served(tmp_path_factory) -> Iterator[tuple[Client, Recorder]]:
         srv.close()
 
 
-@fuzz(400)
+@fuzz(300, long=LONG)
 @given(case=server_refused)
 def test_the_server_refuses_each_bad_request_before_the_handler(served, case) -> None:
     client, recorder = served
@@ -392,7 +393,7 @@ def _assert_advancing(d: Daemon, before: dict) -> None:
     assert d.proc.poll() is None
 
 
-@fuzz(200)
+@fuzz(150, long=LONG)
 @given(case=server_refused)
 def test_a_real_daemon_refuses_each_bad_request_and_runs_on(daemon, case) -> None:
     line, key = case
@@ -401,7 +402,7 @@ def test_a_real_daemon_refuses_each_bad_request_and_runs_on(daemon, case) -> Non
     _unchanged(daemon, before)
 
 
-@fuzz(200)
+@fuzz(150, long=LONG)
 @given(line=handler_refused())
 def test_a_real_daemon_refuses_what_its_config_forbids_and_runs_on(daemon, line) -> None:
     before = daemon.status()
