@@ -298,7 +298,7 @@ def analyse(log_dir: Path) -> dict:
     rss = [kb for _, kb in watched["rss"]]
     w_rss = [kb for _, kb in watched["writer_rss"]]
     verdict = {
-        "lost_records": seqs["ok"] and writer_ok,
+        "no_lost_records": seqs["ok"] and writer_ok,
         "no_faults": not faults and not watched["faults_seen"],
         "rss_flat": flat,
         "seq_wrap": wraps["ok"],
@@ -369,6 +369,22 @@ def print_report(r: dict) -> None:
         )
 
 
+def print_markdown(r: dict) -> None:
+    """The 5-minute windows as a markdown table (docs/benchmarks.md, "Soak")."""
+    print(
+        "| window (min) | cycles | skipped deadlines | lateness median / p99 / p99.9 / max (us)"
+        " | wake-to-COMMAND median / p99 / p99.9 / max (us) |"
+    )
+    print("|---|---:|---:|---|---|")
+    for w in r["timing"]["windows"]:
+        la, wc = w["lateness_us"], w["wake_to_command_us"]
+        row = [w["window_min"], w["cycles"], w["skipped_deadlines"]]
+        row += [
+            " / ".join(f"{d[k]:g}" for k in ("median", "p99", "p99.9", "max")) for d in (la, wc)
+        ]
+        print("| " + " | ".join(str(x) for x in row) + " |")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -378,6 +394,7 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, help="keep the log and samples in this folder")
     ap.add_argument("--analyse", type=Path, help="only the verdict of a kept folder")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--markdown", action="store_true", help="the windows as a markdown table")
     args = ap.parse_args()
     if args.analyse:
         r = analyse(args.analyse)
@@ -391,6 +408,8 @@ def main() -> int:
             r = analyse(Path(tmp))
     if args.json:
         print(json.dumps(r, indent=1))
+    elif args.markdown:
+        print_markdown(r)
     else:
         print_report(r)
     return 0 if r["ok"] else 1
