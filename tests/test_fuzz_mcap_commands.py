@@ -243,17 +243,38 @@ def _run(cmd: list[str]) -> subprocess.CompletedProcess:
     )
 
 
+def _can_player(path: Path) -> subprocess.CompletedProcess:
+    return _run([sys.executable, "-m", "can.player", "-i", "virtual", "-c", "fuzz", str(path)])
+
+
+def _player_clear(r: subprocess.CompletedProcess, path: Path) -> None:
+    """Played (0), or one line naming the file and status 2; never a traceback."""
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    assert r.returncode in (0, 2), (r.returncode, r.stderr[-2000:])
+    if r.returncode == 2:
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(path) in lines[0], r.stderr[-2000:]
+
+
 @fuzz(3)
 @given(case=damaged())
 def test_python_m_can_player_on_a_damaged_log(sim_logs, work, case) -> None:  # noqa: F811
-    """The real `python -m can.player` on the virtual bus: it plays (status 0) or stops with
-    one clear line (python-can's own status for an error it reports, 1), no traceback."""
+    """The real `python -m can.player` on the virtual bus."""
     path = _damaged_file(sim_logs, work, case, "player_cli.mcap")
-    r = _run([sys.executable, "-m", "can.player", "-i", "virtual", "-c", "fuzz", str(path)])
-    assert "Traceback" not in r.stderr, r.stderr[-3000:]
-    assert r.returncode in (0, 1), (r.returncode, r.stderr[-2000:])
-    if r.returncode == 1:
-        assert str(path) in r.stderr, r.stderr[-2000:]
+    _player_clear(_can_player(path), path)
+
+
+@pytest.mark.parametrize("damage", ["garbage", "flipped magic"])
+def test_can_player_on_a_file_that_is_no_mcap_says_so_in_one_line(sim_logs, work, damage) -> None:  # noqa: F811
+    """Found here: python-can's player catches nothing, and the reader's "not an MCAP file"
+    ended it in a traceback (status 1)."""
+    path = work / "no_mcap.mcap"
+    data = bytearray(b"garbage, not a log" if damage == "garbage" else sim_logs["zstd"].data)
+    data[1] ^= 0x20
+    path.write_bytes(bytes(data))
+    r = _can_player(path)
+    _player_clear(r, path)
+    assert r.returncode == 2
 
 
 # --- the real processes -----------------------------------------------------------------------

@@ -12,7 +12,9 @@ put it back on a bus with :func:`frame_from_record`.
 
 log and play this project's files (the reader plays every /can/* frame of a daemon log, and
 opens a killed file through the recovery path; a record that is not a frame is skipped and
-counted in ``MCAPReader.skipped``, with one warning).
+counted in ``MCAPReader.skipped``, with one warning; a file that is no MCAP at all is a
+``ValueError`` naming it, and under ``python -m can.player``, which catches nothing, one line
+on stderr and status 2 instead of a traceback).
 
 They follow python-can's conventions for binary formats (``can.io.generic``, as BLF does),
 checked by python-can's own reader/writer battery (tests/test_can_plugin_battery.py): a path
@@ -28,6 +30,7 @@ import io
 import logging
 import os
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -45,6 +48,9 @@ if TYPE_CHECKING:  # imported by the writer: the loop's frame_record needs no mc
     from hil.mcapio.filewriter import McapFile
 
 log = logging.getLogger("hil.mcapio")
+#: `python -m can.player` on a file that is no MCAP: one line on stderr and this status (bad
+#: input, as the hil commands' status 2)
+EXIT_BAD_FILE = 2
 
 
 def frame_record(msg: can.Message, direction: str | None = None) -> dict:
@@ -254,6 +260,15 @@ class MCAPReader(BinaryIOMessageReader):
         self.skipped = 0  # bad /can records skipped (a warning for the first)
 
     def __iter__(self) -> Iterator[can.Message]:
+        try:
+            yield from self._frames()
+        except ValueError as exc:  # the reader's one refusal: not an MCAP file
+            if _under_can_player():
+                print(f"python -m can.player: {exc}", file=sys.stderr)
+                raise SystemExit(EXIT_BAD_FILE) from None
+            raise
+
+    def _frames(self) -> Iterator[can.Message]:
         for m in self._log.messages(self._topics):
             try:
                 msg = frame_from_record(m.record())
@@ -273,6 +288,13 @@ class MCAPReader(BinaryIOMessageReader):
         super().stop()
         if self._spool is not None:
             self._spool.close()
+
+
+def _under_can_player() -> bool:
+    """True when python-can's player runs this reader (`python -m can.player`): its main
+    catches nothing, so a file it cannot read would end in a traceback."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    return getattr(spec, "name", None) == "can.player"
 
 
 def _disk_path(f: BinaryIO) -> Path | None:
