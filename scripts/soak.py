@@ -183,13 +183,17 @@ def seq_accounting(seq: np.ndarray, skipped: np.ndarray) -> dict:
     }
 
 
-def seq_wraps(cyc: dict[str, np.ndarray], plant: np.ndarray, modulus: int) -> dict:
+def seq_wraps(
+    cyc: dict[str, np.ndarray], plant: np.ndarray, modulus: int, max_catch_up: int
+) -> dict:
     """The wire seq's wraps crossed, and each handled by both sides.
 
     ``plant`` is the emulator's /plant/state ``(seq, tick)`` pairs: ``seq`` is the wire's
     (mod ``modulus``), ``tick`` its own unwrapped count. Handled: where the wire seq wraps,
     the emulator's tick advances by the seq's modular step (no re-anchor, no catch-up
-    clamp), and the daemon's cycles around the wrap have their ENCODER."""
+    clamp), and the daemon's cycles around the wrap have their ENCODER. A step beyond
+    ``max_catch_up`` ticks (rig.max_sync_catch_up_s / T: a stall) is clamped to it, the
+    documented re-anchor, and counted apart."""
     seq, missing = cyc["seq"], cyc["encoder_missing"]
     daemon_wraps = list(range(modulus, int(seq[-1]) + 1, modulus))
     bad = []
@@ -200,13 +204,14 @@ def seq_wraps(cyc: dict[str, np.ndarray], plant: np.ndarray, modulus: int) -> di
     wire, tick = plant[:, 0], plant[:, 1]
     at = np.flatnonzero(np.diff(wire) < 0) + 1  # where the emulator saw the wire seq wrap
     step = (wire[at] - wire[at - 1]) % modulus
-    rig_bad = int((tick[at] - tick[at - 1] != step).sum())
+    rig_bad = int((tick[at] - tick[at - 1] != np.minimum(step, max_catch_up)).sum())
     return {
         "seq_bits": modulus.bit_length() - 1,
         "wraps_crossed": len(daemon_wraps),
         "wraps_seen_by_emulator": len(at),
         "wraps_without_encoder": bad,
         "wraps_mishandled_by_emulator": rig_bad,
+        "wraps_in_a_stall_clamped": int((step > max_catch_up).sum()),
         "ok": len(daemon_wraps) > 0 and len(at) == len(daemon_wraps) and not bad and not rig_bad,
     }
 
@@ -294,7 +299,11 @@ def analyse(log_dir: Path) -> dict:
     writer_ok = writer["log_complete"] and not (
         writer["log_dropped"] or writer["status_log_dropped"] or writer["stats_log_dropped"]
     )
-    wraps = seq_wraps(cyc, plant_seq, SEQ_MODULUS)
+    from hil.config import load_config
+
+    cfg = load_config(summary["config"])
+    catch_up = max(1, int(cfg.rig.max_sync_catch_up_s / cfg.timing.period_s + 1e-9))
+    wraps = seq_wraps(cyc, plant_seq, SEQ_MODULUS, catch_up)
     rss = [kb for _, kb in watched["rss"]]
     w_rss = [kb for _, kb in watched["writer_rss"]]
     verdict = {

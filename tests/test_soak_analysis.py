@@ -43,7 +43,7 @@ def test_two_wraps_handled() -> None:
     n = 2 * M + 10
     cyc = _cycles(n)
     plant = np.stack([cyc["seq"] % M, cyc["seq"]], axis=1)  # wire seq, unwrapped tick
-    r = soak.seq_wraps(cyc, plant, M)
+    r = soak.seq_wraps(cyc, plant, M, 1000)
     assert r["ok"] and r["wraps_crossed"] == 2 and r["wraps_seen_by_emulator"] == 2
 
 
@@ -53,17 +53,30 @@ def test_a_re_anchor_at_the_wrap_and_a_missing_encoder_are_caught() -> None:
     tick = cyc["seq"].copy()
     tick[M:] -= M - 1  # the emulator took the wrap as a restart: one step on
     plant = np.stack([cyc["seq"] % M, tick], axis=1)
-    r = soak.seq_wraps(cyc, plant, M)
+    r = soak.seq_wraps(cyc, plant, M, 1000)
     assert not r["ok"] and r["wraps_mishandled_by_emulator"] == 1
     cyc["encoder_missing"][M] = True
     plant = np.stack([cyc["seq"] % M, cyc["seq"]], axis=1)
-    r = soak.seq_wraps(cyc, plant, M)
+    r = soak.seq_wraps(cyc, plant, M, 1000)
     assert not r["ok"] and r["wraps_without_encoder"] == [M]
+
+
+def test_a_stall_across_the_wrap_is_clamped_not_mishandled() -> None:
+    """The emulator catches up at most max_catch_up ticks per SYNC (a 3000-deadline stall
+    straddling the wrap advances it by 1000): the documented re-anchor."""
+    seq = np.concatenate([np.arange(M - 1500), np.arange(M + 1500, M + 1510)])
+    cyc = {"seq": seq, "encoder_missing": np.zeros(seq.size, dtype=bool)}
+    tick = seq.copy()
+    tick[M - 1500 :] -= 3001 - 1000  # one step of 1000 where the seq stepped 3001
+    r = soak.seq_wraps(cyc, np.stack([seq % M, tick], axis=1), M, 1000)
+    assert r["ok"] and r["wraps_in_a_stall_clamped"] == 1
+    r = soak.seq_wraps(cyc, np.stack([seq % M, seq], axis=1), M, 1000)  # no clamp: wrong
+    assert not r["ok"] and r["wraps_mishandled_by_emulator"] == 1
 
 
 def test_no_wrap_crossed_is_no_pass() -> None:
     cyc = _cycles(100)
-    r = soak.seq_wraps(cyc, np.stack([cyc["seq"], cyc["seq"]], axis=1), M)
+    r = soak.seq_wraps(cyc, np.stack([cyc["seq"], cyc["seq"]], axis=1), M, 1000)
     assert not r["ok"] and r["wraps_crossed"] == 0
 
 
