@@ -378,6 +378,10 @@ def print_report(r: dict) -> None:
         )
 
 
+def _us(v: float) -> str:
+    return f"{v:.0f}" if abs(v) >= 100 else f"{v:g}"
+
+
 def print_markdown(r: dict) -> None:
     """The 5-minute windows as a markdown table (docs/benchmarks.md, "Soak")."""
     print(
@@ -388,9 +392,7 @@ def print_markdown(r: dict) -> None:
     for w in r["timing"]["windows"]:
         la, wc = w["lateness_us"], w["wake_to_command_us"]
         row = [w["window_min"], w["cycles"], w["skipped_deadlines"]]
-        row += [
-            " / ".join(f"{d[k]:g}" for k in ("median", "p99", "p99.9", "max")) for d in (la, wc)
-        ]
+        row += [" / ".join(_us(d[k]) for k in ("median", "p99", "p99.9", "max")) for d in (la, wc)]
         print("| " + " | ".join(str(x) for x in row) + " |")
 
 
