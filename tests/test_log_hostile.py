@@ -242,6 +242,41 @@ def _writer_of(proc: subprocess.Popen, log_dir: Path, min_bytes: int = 50_000) -
         time.sleep(0.01)
 
 
+def test_records_dropped_behind_a_stalled_writer_fail_the_run(tmp_path: Path) -> None:
+    """The writer stalled (SIGSTOP for 1.5 s) behind a 16-record queue: the loop does not
+    wait for it (put_many_wait gives up after 1 s) and counts what it drops. The file is
+    finished, yet records are missing from it: `hil sim` says so and exits 1."""
+    import yaml
+
+    from hil.config import config_to_dict, load_config
+
+    d = config_to_dict(load_config("ma_hori_stable"))
+    d["logging"]["queue_size"] = 16
+    (tmp_path / "small_queue.yaml").write_text(yaml.safe_dump(d))
+    proc = subprocess.Popen(
+        [*HIL, "sim", "small_queue.yaml", "--duration", "30", "--json", "--log-dir", "logs"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: [
+            signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM)
+        ],
+    )
+    writer = _writer_of(proc, tmp_path / "logs")
+    os.kill(writer, signal.SIGSTOP)
+    time.sleep(1.5)
+    os.kill(writer, signal.SIGCONT)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)  # a stop asked for: status 0 if the log were whole
+    out, err = proc.communicate(timeout=180)
+    assert "Traceback" not in err, err[-3000:]
+    s = json.loads(out)
+    assert s["state"] == "stopped", s
+    assert s["log_complete"] is True and s["log_dropped"] > 0, s
+    assert proc.returncode == 1
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_killing_the_writer_mid_run_fails_the_run(tmp_path: Path, sig: signal.Signals) -> None:
     """The writer killed alone mid-run (SIGTERM: it finishes the file after its 3 s grace and

@@ -49,7 +49,7 @@ def test_put_many_writes_every_record_in_order(tmp_path: Path, writer: str) -> N
             assert sink.put_many(items(n))
         assert sink.put_many([])  # nothing to hand off
     res = sink.close()
-    assert res.complete and res.dropped == 0 and res.records_written == 800
+    assert res.whole and res.dropped == 0 and res.records_written == 800
     got = raw_messages(sink.path)
     # a None is written as an omitted field (hil.mcapio.schemas)
     want = [(tp, _no_nones(r)) for n in range(200) for tp, r, _t in items(n)]
@@ -91,7 +91,7 @@ def test_a_full_queue_refuses_the_whole_batch_and_counts_each_record(tmp_path: P
     finally:
         os.kill(sink.pid, signal.SIGCONT)
     res = sink.close()
-    assert res.complete and res.dropped == 7
+    assert res.complete and res.dropped == 7 and not res.whole  # the run fails on it
     got = [r["seq"] for tp, _t, r in raw_messages(sink.path) if tp == CYCLE]
     assert got == [0, 1, 2, 3, 1000]  # whole batches only
 

@@ -216,7 +216,7 @@ def test_full_queue_drops_and_counts_and_never_blocks(tmp_path: Path) -> None:
     finally:
         os.kill(sink.pid, signal.SIGCONT)
     result = sink.close()
-    assert result.complete and result.dropped == 936
+    assert result.complete and result.dropped == 936 and not result.whole
     got = mcapio.LogReader(sink.path).by_topic()
     assert [r["seq"] for r in got["/hil/cycle"]] == list(range(64))
     drops = [e for e in got["/hil/events"] if "dropped" in e["message"]]

@@ -512,3 +512,28 @@ def test_daemon_heartbeats_reach_the_rig_at_the_dbc_period(monkeypatch):
     assert {HB_STATES[v["state"]] for _, v in periodic} == {"boot_up", "enabled"}
     assert HB_STATES[final["state"]] == "stopped"
     assert emu.received[-1][1].arbitration_id == PROTO.ids[DAEMON_HEARTBEAT]
+
+
+def test_a_served_run_that_ends_in_fault_reports_fault():
+    """With a control socket (a desk) a FAULT does not end the run: the daemon waits for
+    `hil ctl reset`. A run that reaches its end still in FAULT reports state `fault` (status
+    1), not `finished`; the same run without the fault finishes."""
+    import contextlib
+
+    import can
+
+    def tamper(msg):
+        if msg.arbitration_id == 0x121 and msg.data[6] == 150:
+            data = bytearray(msg.data)
+            data[7] |= 0b110  # watchdog_tripped and fault
+            return can.Message(arbitration_id=0x121, is_extended_id=False, data=bytes(data))
+        return msg
+
+    def serve(loop):
+        return contextlib.nullcontext()
+
+    cfg = load_config(STABLE)
+    res = run_sim(cfg, duration_s=0.3, tamper=tamper, serve=serve).result
+    assert res.state == "fault" and "watchdog_tripped" in res.reason, res.reason
+    assert res.last_seq > 150  # served: the run went on after the FAULT
+    assert run_sim(cfg, duration_s=0.3, serve=serve).result.state == "finished"

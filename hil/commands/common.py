@@ -211,6 +211,12 @@ def print_summary(s: dict, command: str) -> None:
                 else f"\n  log INCOMPLETE: {s.get('log_error') or 'unfinished'}; "
                 "the run fails (status 1); `hil log recover` the file"
             )
+            + (
+                f"\n  log MISSING {s['log_dropped']} records (dropped: the writer fell "
+                "behind); the run fails (status 1)"
+                if s["log_complete"] and s["log_dropped"]
+                else ""
+            )
         )
     for e in s["events"]:
         p(f"  {e}")

@@ -260,7 +260,7 @@ def _whatif(args, reader, window) -> int:
         "notes": _whatif_notes(logged_cfg, new_cfg),
     }
     _emit(out, _whatif_lines, args.json)
-    return 0 if sim_state in ("finished", "stopped") and new_log.complete else 1
+    return 0 if sim_state in ("finished", "stopped") and new_log.whole else 1
 
 
 def _differing_keys(a: dict, b: dict, prefix: str) -> list[str]:

@@ -47,7 +47,8 @@ deadlines; a rig silent for timing.lockstep_abort_s of wall time is a FAULT).
 The bus comes from the config's bus section, overridden by -i/-c/-b, with python-can's config
 file and CAN_* environment filling in the rest.
 Exit status: 0 when the run ends (or SIGINT/SIGTERM/`hil ctl shutdown` stops it) with its log
-complete, 1 on a FAULT (without a control socket), a lost bus, an error or an incomplete log,
+complete, 1 on a FAULT (with a control socket: a run that ends still in FAULT), a lost bus,
+an error or an incomplete log (records dropped included),
 2 for a bad config, nothing to arm the run, a plan above bus.max_bus_load, a bus that cannot
 be opened or a rig held by another daemon."""
 
@@ -128,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         cfg, result, config_path=str(args.config), log=log, wall_s=time.perf_counter() - wall0
     )
     emit_summary(s, "run", as_json=args.json)
-    return 0 if result.state in ("finished", "stopped") and (log is None or log.complete) else 1
+    return 0 if result.state in ("finished", "stopped") and (log is None or log.whole) else 1
 
 
 class _Profile:

@@ -34,7 +34,8 @@ Logs /hil/cycle, /can/rx, /can/tx, /hil/config, /hil/events, /hil/stats and /pla
 to one MCAP under logging.dir (log times are simulated time). Prints step metrics per
 setpoint step, the saturation share, misses and the real-time factor.
 Exit status: 0 when the run ends (or SIGINT/SIGTERM stops it) with its log complete, 1 on a
-FAULT, an error or an incomplete log (the writer died, the disk filled), 2 for a bad config."""
+FAULT, an error or an incomplete log (the writer died, the disk filled, records dropped
+because the writer fell behind), 2 for a bad config."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         extra={"emulator": sim.emulator_counters, "seed": args.seed},
     )
     emit_summary(s, "sim", as_json=args.json)
-    return 0 if sim.result.state in ("finished", "stopped") and (log is None or log.complete) else 1
+    return 0 if sim.result.state in ("finished", "stopped") and (log is None or log.whole) else 1
 
 
 def _notifier():

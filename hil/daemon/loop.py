@@ -269,6 +269,9 @@ class ControlLoop:
 
     def _finish(self, wall_s: float) -> None:
         res, sup = self.result, self.supervisor.counters
+        if res.state in ("finished", "stopped") and self.supervisor.state is State.FAULT:
+            # a served run waits in FAULT for `hil ctl reset`; ending there is no success
+            res.state, res.reason = "fault", f"ended in FAULT: {self.supervisor.fault_reason}"
         res.wall_s = wall_s
         res.jitter = self.jitter.summary()
         res.cycle_us = self.jitter.cycle_us

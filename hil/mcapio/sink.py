@@ -97,6 +97,12 @@ class SinkResult:
         """Why the log is incomplete (the same as ``error``)."""
         return self.error
 
+    @property
+    def whole(self) -> bool:
+        """Complete and nothing dropped: every record the run put is in the file. A run
+        whose log is not whole fails (status 1), even when the file itself is finished."""
+        return self.complete and self.dropped == 0
+
 
 class Sink:
     """Base: the contract every sink keeps."""
