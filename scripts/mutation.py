@@ -13,12 +13,17 @@ to `.mutation/survivors.md`, for docs/testing.md to explain or a test to kill.
     python scripts/mutation.py                # every group
     python scripts/mutation.py protocol cycle # some groups
     python scripts/mutation.py --list
+    python scripts/mutation.py control --mutants 'hil.control.base.*' 'hil.control.fopi.*'
+
+`--mutants` (mutmut 3 takes fnmatch globs of mutant names) runs and reports only the matching
+mutants of a group: one file or function re-scored without the whole group's run.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import fnmatch
 import json
 import os
 import platform
@@ -49,7 +54,11 @@ GROUPS = (
     Group(
         "protocol",
         ("drivers/protocol.py", "drivers/codec.py", "drivers/dbc_layout.py"),
-        ("tests/test_drivers_protocol.py", "tests/test_mutants_protocol.py", "tests/test_codec.py"),
+        (
+            "tests/test_drivers_protocol.py",
+            "tests/test_mutants_protocol*.py",
+            "tests/test_codec.py",
+        ),
     ),
     Group(
         "cycle",
@@ -208,8 +217,18 @@ def _module_of(mutant: str) -> str:
     return ".".join(parts)
 
 
+def _selected(names, globs: tuple[str, ...]) -> list[str]:
+    """The mutant names matching any glob (all of them without globs), sorted."""
+    return sorted(n for n in names if not globs or any(fnmatch.fnmatch(n, g) for g in globs))
+
+
 def run_group(
-    group: Group, scratch: Path, outdir: Path, resume: bool = False, unchecked: bool = False
+    group: Group,
+    scratch: Path,
+    outdir: Path,
+    resume: bool = False,
+    unchecked: bool = False,
+    globs: tuple[str, ...] = (),
 ) -> tuple[list[dict], list[tuple]]:
     work = scratch / group.name
     tests = _expand(group.tests)
@@ -231,22 +250,24 @@ def run_group(
     if resume and unchecked and (work / "mutants").is_dir():
         # an interrupted run: only the mutants it left unchecked
         rerun = [m for m, st in _statuses(work).items() if st == "not checked"]
-        if group.sample > 1:
-            rerun = [m for m in rerun if m in set(sorted(_statuses(work))[:: group.sample])]
+        if group.sample > 1 or globs:
+            keep = set(_selected(_statuses(work), globs)[:: group.sample])
+            rerun = [m for m in rerun if m in keep]
         rerun = rerun or ["no.such.mutant"]
-    elif group.sample > 1:
+    elif group.sample > 1 or globs:
         # generate the mutants (and the stats) without running any, then run every n-th
+        # (of the ones the globs select)
         with open(log_path, "w") as log:
             _mutmut(work, "run", "--max-children", "1", "no.such.mutant", log=log)
-        names = sorted(_statuses(work))[:: group.sample]
+        names = _selected(_statuses(work), globs)[:: group.sample]
     with open(log_path, "a") as log:
         res = _mutmut(work, "run", "--max-children", "1", *(rerun or names), log=log)
     seconds = time.monotonic() - t0
     if res.returncode != 0:
         print(f"[{group.name}] mutmut run exited {res.returncode}; see {log_path}", file=sys.stderr)
     statuses = _statuses(work)
-    if group.sample > 1:
-        keep = set(sorted(statuses)[:: group.sample])
+    if group.sample > 1 or globs:
+        keep = set(_selected(statuses, globs)[:: group.sample])
         statuses = {m: st for m, st in statuses.items() if m in keep}
     by_module: dict[str, Counter] = {}
     survivors = []
@@ -312,6 +333,20 @@ def _table(rows: list[dict]) -> str:
     return head + body
 
 
+def _merge(earlier: dict, part: dict) -> dict:
+    """A --mutants run's modules replace theirs in the group's earlier result; the rest stay."""
+    mods = {r["module"] for r in part["rows"]}
+    rows = [r for r in earlier["rows"] if r["module"] not in mods] + part["rows"]
+    survivors = [s for s in earlier["survivors"] if s[0] not in mods] + part["survivors"]
+    return dict(
+        part,
+        rows=sorted(rows, key=lambda r: r["module"]),
+        survivors=sorted(survivors, key=lambda s: (s[0], s[1])),
+        seconds=earlier.get("seconds", 0) + part["seconds"],
+        parts=earlier.get("parts", [earlier.get("mutants") or ["*"]]) + [part["mutants"]],
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("groups", nargs="*", help="groups to run (default: all)")
@@ -336,6 +371,14 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="with --resume: run only the mutants an interrupted run left unchecked",
     )
+    p.add_argument(
+        "--mutants",
+        nargs="+",
+        default=(),
+        metavar="GLOB",
+        help="run and report only the mutants whose names match these fnmatch globs "
+        "(e.g. 'hil.control.base.*'); with one group only",
+    )
     a = p.parse_args(argv)
     if a.list:
         for g in GROUPS:
@@ -345,6 +388,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = set(a.groups) - {g.name for g in GROUPS}
     if unknown:
         p.error(f"unknown group(s): {', '.join(sorted(unknown))}")
+    if a.mutants and len(chosen) != 1:
+        p.error("--mutants needs exactly one group")
     scratch = a.scratch.resolve()
     if scratch == ROOT or ROOT in scratch.parents:
         p.error("--scratch must be outside the checkout")
@@ -352,20 +397,20 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     for g in chosen:
         t0 = time.monotonic()
-        rows, survivors = run_group(g, scratch, a.out, a.resume, a.unchecked)
-        (a.out / f"{g.name}.json").write_text(
-            json.dumps(
-                {
-                    "group": g.name,
-                    "finished": dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
-                    "seconds": round(time.monotonic() - t0),
-                    "machine": _machine(),
-                    "rows": rows,
-                    "survivors": [list(x) for x in survivors],
-                },
-                indent=1,
-            )
-        )
+        rows, survivors = run_group(g, scratch, a.out, a.resume, a.unchecked, tuple(a.mutants))
+        run = {
+            "group": g.name,
+            "mutants": list(a.mutants),
+            "finished": dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
+            "seconds": round(time.monotonic() - t0),
+            "machine": _machine(),
+            "rows": rows,
+            "survivors": [list(x) for x in survivors],
+        }
+        path = a.out / f"{g.name}.json"
+        if a.mutants and path.is_file():
+            run = _merge(json.loads(path.read_text()), run)
+        path.write_text(json.dumps(run, indent=1))
     total = time.monotonic() - started
     # the table: every group's latest run (this one's, or an earlier one kept in --out)
     runs = [
