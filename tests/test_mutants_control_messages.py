@@ -140,3 +140,13 @@ def test_compare_realisations_refuses_a_band_beyond_nyquist() -> None:
         band=(0.3, 400.0),
         text="band must end below the Nyquist frequency pi/T = 314.2 rad/s",
     )
+
+
+def test_compare_realisations_defaults_are_a_10000_sample_memory_and_200_frequencies() -> None:
+    # the signature's defaults (what `compare_realisations(a, T)` promises): the GL rows are
+    # named by their memory, and the band grid has 200 points
+    rows = fopi.compare_realisations(-0.5, 1e-3)
+    names = [name for name, _ in rows]
+    assert "gl L/T=10000" in names and "constant_cost L/T=10000" in names
+    assert rows == fopi.compare_realisations(-0.5, 1e-3, memory=10000, n_freq=200)
+    assert rows != fopi.compare_realisations(-0.5, 1e-3, memory=10000, n_freq=201)
