@@ -109,6 +109,9 @@ BO_ 292 FLOATMIX: 8 A
  SG_ a : 0|5@1+ (1,0) [0|0] "" B
  SG_ f : 5|32@1- (1,0) [0|0] "" B
  SG_ b : 37|27@1- (1,0) [0|0] "" B
+BO_ 293 NARROWBYTE: 1 A
+ SG_ a : 0|4@1+ (1,0) [2|9] "" B
+ SG_ b : 4|4@1+ (1,0) [1|14] "" B
 SIG_VALTYPE_ 292 f : 1;
 """
 
@@ -373,3 +376,36 @@ def test_protocol_messages_are_plain_data_frames() -> None:
     assert msg.channel is None
     assert msg.dlc == p.codecs["SYNC"].length == len(msg.data)
     assert msg.timestamp == 1.5 and msg.arbitration_id == p.ids["SYNC"]
+
+
+def test_a_byte_of_plain_unsigned_fields_decodes_and_encodes_by_one_table_lookup() -> None:
+    # the module's documented fast path (ENCODER's status bits): two fields are enough
+    db = cantools.database.load_string(SYNTH_DBC, database_format="dbc", strict=True)
+    codec = FrameCodec(MessageLayout.from_cantools(db.get_message_by_name("NIBBLES")))
+    assert "t0_0, t0_1 = _t0[c0]" in codec.source  # decode: byte 0 (fields a, b) by table
+    assert "_e0[s0, s1]" in codec.source  # encode: the inverse table, which is the range check
+    message = db.get_message_by_name("NIBBLES")
+    assert codec.encode({"a": 7, "b": 20, "c": -1}) == message.encode(
+        {"a": 7, "b": 20, "c": -1}, strict=True
+    )
+    with pytest.raises(ValueError, match=r"^NIBBLES\.b = 21: "):
+        codec.encode({"a": 7, "b": 21, "c": -1})
+
+
+@pytest.mark.xfail(strict=True, reason="codec bug: unranged integers wrap instead of refusing")
+@pytest.mark.parametrize(("name", "value"), [("s", 1 << 24), ("s", -1), ("t", 2048), ("t", -2049)])
+def test_an_integer_without_a_dbc_range_refuses_values_beyond_its_width(name, value) -> None:
+    # cantools refuses (OverflowError); the codec's reference path masks the value to the
+    # width (1 << 24 is sent as 0), so a wrong value goes out as a different valid one
+    dbc = (
+        HEAD
+        + 'BO_ 300 U: 3 A\n SG_ s : 0|24@1+ (1,0) [0|0] "" B\n'
+        + 'BO_ 301 S: 2 A\n SG_ a : 0|4@1+ (1,0) [0|15] "" B\n SG_ t : 4|12@1- (1,0) [0|0] "" B\n'
+    )
+    db = cantools.database.load_string(dbc, database_format="dbc", strict=True)
+    message = next(m for m in db.messages if name in [s.name for s in m.signals])
+    values = {s.name: 1 for s in message.signals} | {name: value}
+    with pytest.raises(OverflowError):
+        message.encode(values, strict=True)
+    with pytest.raises(ValueError, match=rf"^{message.name}\.{name} = "):
+        FrameCodec(MessageLayout.from_cantools(message)).encode(values)
