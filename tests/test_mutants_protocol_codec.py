@@ -97,7 +97,10 @@ def _random_dbc(rng: random.Random, count: int) -> str:
 
 
 # Layouts a random draw may miss: one field filling a 3-byte container, signed and scaled
-# fields sharing a byte, a float and an unranged integer field in one container.
+# fields sharing a byte, a float and an unranged integer field in one container, byte-table
+# fields with ranges not starting at 0, a 2-byte container of plain fields, a table byte
+# before a ranged item, and 8-bit items whose DBC range is narrower than the width at one
+# end only (a check the width bounds must not skip).
 FIXED = """BO_ 290 FULL24: 3 A
  SG_ s : 0|24@1+ (1,0) [0|0] "" B
 BO_ 291 MIXBYTE: 2 A
@@ -112,6 +115,21 @@ BO_ 292 FLOATMIX: 8 A
 BO_ 293 NARROWBYTE: 1 A
  SG_ a : 0|4@1+ (1,0) [2|9] "" B
  SG_ b : 4|4@1+ (1,0) [1|14] "" B
+BO_ 294 TWOBYTE: 2 A
+ SG_ a : 0|6@1+ (1,0) [1|60] "" B
+ SG_ b : 6|10@1+ (1,0) [3|1000] "" B
+BO_ 295 TABLETHEN: 2 A
+ SG_ a : 0|4@1+ (1,0) [0|15] "" B
+ SG_ b : 4|4@1+ (1,0) [0|15] "" B
+ SG_ c : 8|8@1+ (1,0) [5|200] "" B
+BO_ 296 EDGES: 7 A
+ SG_ s1 : 0|8@1- (1,0) [0|127] "" B
+ SG_ s2 : 8|8@1- (1,0) [-64|127] "" B
+ SG_ s3 : 16|8@1- (1,0) [-128|63] "" B
+ SG_ s4 : 24|8@1- (1,0) [-128|126] "" B
+ SG_ u1 : 32|8@1+ (1,0) [1|255] "" B
+ SG_ u2 : 40|8@1+ (1,0) [0|127] "" B
+ SG_ u3 : 48|8@1+ (1,0) [0|254] "" B
 SIG_VALTYPE_ 292 f : 1;
 """
 
@@ -157,10 +175,14 @@ def test_random_layouts_encode_like_cantools_without_the_reference_path(
         scaled = any(s.scale != 1 or s.offset != 0 for s in message.signals)
         for s in message.signals:
             kinds.add((s.is_float, s.length, s.start % 8 == 0))
-        for _ in range(60):
+        for i in range(60):
             values = {s.name: _draw(rng, s) for s in message.signals}
+            if i % 3 == 0:  # NaN and infinities are valid values of a float without a range
+                unranged = [s.name for s in message.signals if s.is_float and s.minimum is None]
+                values |= {n: rng.choice([math.nan, math.inf, -math.inf]) for n in unranged}
             before = len(slow_calls)
-            assert codec.encode(values) == message.encode(values, strict=True), values
+            expected = message.encode(values, strict=True)
+            assert codec.encode(values) == expected, values
             if not scaled:  # a valid frame of raw values: one struct call, no fallback
                 assert len(slow_calls) == before, (message.name, codec.source)
     # the layouts include floats of both widths off byte boundaries
