@@ -89,24 +89,35 @@ def _segments(layout: MessageLayout) -> list[tuple[int, int, list[SignalLayout]]
     return out
 
 
-def _is_item(first: int, signals: list[SignalLayout]) -> bool:
-    """A segment that is one aligned signal (its own ``struct`` item, no shifts)."""
-    return len(signals) == 1 and _aligned(signals[0]) and signals[0].start == 8 * first
+def _is_item(first: int, size: int, signals: list[SignalLayout]) -> bool:
+    """A segment that is one aligned signal filling it (its own ``struct`` item, no shifts)."""
+    return (
+        len(signals) == 1
+        and _aligned(signals[0])
+        and signals[0].start == 8 * first
+        and signals[0].length == 8 * size
+    )
 
 
 def _segment_code(first: int, size: int, signals: list[SignalLayout]) -> str:
     if not signals:
         return f"{size}x"
-    if _is_item(first, signals):
+    if _is_item(first, size, signals):
         s = signals[0]
         return _FLOAT_CODES[s.length] if s.is_float else _INT_CODES[(s.length, s.signed)]
     return _CONTAINER_CODES.get(size, f"{size}s")
 
 
+def _width_bounds(s: SignalLayout) -> tuple[int, int]:
+    """The raw values the signal's bits can hold."""
+    if s.signed:
+        return -(1 << (s.length - 1)), (1 << (s.length - 1)) - 1
+    return 0, (1 << s.length) - 1
+
+
 def _int_bounds(s: SignalLayout) -> tuple[int | float, int | float]:
     """The raw values the fast encoder takes: the DBC range within the signal's width."""
-    lo = -(1 << (s.length - 1)) if s.signed else 0
-    hi = (1 << (s.length - 1)) - 1 if s.signed else (1 << s.length) - 1
+    lo, hi = _width_bounds(s)
     if s.minimum is not None:
         lo = max(lo, s.minimum)
     if s.maximum is not None:
@@ -202,6 +213,9 @@ def _field_bits(message: str, f: SignalLayout, v: float | int) -> int:
     hi = f.maximum if f.maximum is not None else math.inf
     if not lo <= v * f.scale + f.offset <= hi:
         raise ValueError(f"{message}.{f.name} = {v!r}: outside [{lo}, {hi}]")
+    raw_lo, raw_hi = _width_bounds(f)
+    if not raw_lo <= v <= raw_hi:  # a signal without a DBC range: its width is the range
+        raise ValueError(f"{message}.{f.name} = {v!r}: does not fit {f.length} bits")
     return v & mask
 
 
@@ -265,7 +279,7 @@ def _unpacked(segments) -> tuple[list[str], list[str], dict[str, str], dict[str,
             continue
         item = f"c{first}"
         items.append(item)
-        if _is_item(first, signals):
+        if _is_item(first, size, signals):
             s = signals[0]
             exprs[s.name] = f"({item} * {s.scale!r} + {s.offset!r})" if s.scaled else item
             continue
@@ -333,9 +347,8 @@ def _checks(segments, local: dict[str, str]) -> list[str]:
                     checks.append(f"{lo} <= {x} <= {hi}")
                 continue
             lo, hi = _int_bounds(s)
-            width_lo = -(1 << (s.length - 1)) if s.signed else 0
-            width_hi = (1 << (s.length - 1)) - 1 if s.signed else (1 << s.length) - 1
-            if _is_item(first, [s]) and (lo, hi) == (width_lo, width_hi):
+            width_lo, width_hi = _width_bounds(s)
+            if _is_item(first, size, [s]) and (lo, hi) == (width_lo, width_hi):
                 continue
             if not s.signed and (lo, hi) == (width_lo, width_hi):
                 full.setdefault(s.length, []).append(x)
@@ -353,7 +366,7 @@ def _packed(segments, local: dict[str, str]) -> list[str]:
     for first, size, signals in segments:
         if not signals:
             continue
-        if _is_item(first, signals):
+        if _is_item(first, size, signals):
             args.append(local[signals[0].name])
             continue
         if size == 1 and _encode_table(first, signals) is not None:

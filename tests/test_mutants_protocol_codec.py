@@ -266,12 +266,9 @@ def test_synthetic_messages_segment_by_the_rule() -> None:
             assert one.struct.format == "<" + {1: "B", 2: "H", 4: "I", 8: "Q"}.get(n, f"{n}s")
 
 
-@pytest.mark.xfail(
-    strict=True, reason="codec bug: one_integer takes a lone short signal as the frame"
-)
 def test_one_integer_mode_builds_a_frame_longer_than_its_lone_aligned_signal() -> None:
-    # a 2-byte message whose only signal is byte 0: one_integer mode makes the struct the
-    # signal's item ("<b", 1 byte) and refuses its own layout; the default mode pads ("<b1x")
+    # a 2-byte message whose only signal is byte 0: one_integer mode made the struct the
+    # signal's item ("<b", 1 byte) and refused its own layout; the default mode pads ("<b1x")
     dbc = HEAD + 'BO_ 300 SHORT: 2 A\n SG_ s : 0|8@1- (1,0) [-128|127] "" B\n'
     message = cantools.database.load_string(dbc, database_format="dbc").messages[0]
     assert FrameCodec(MessageLayout.from_cantools(message)).struct.format == "<b1x"
@@ -415,11 +412,10 @@ def test_a_byte_of_plain_unsigned_fields_decodes_and_encodes_by_one_table_lookup
         codec.encode({"a": 7, "b": 21, "c": -1})
 
 
-@pytest.mark.xfail(strict=True, reason="codec bug: unranged integers wrap instead of refusing")
 @pytest.mark.parametrize(("name", "value"), [("s", 1 << 24), ("s", -1), ("t", 2048), ("t", -2049)])
 def test_an_integer_without_a_dbc_range_refuses_values_beyond_its_width(name, value) -> None:
-    # cantools refuses (OverflowError); the codec's reference path masks the value to the
-    # width (1 << 24 is sent as 0), so a wrong value goes out as a different valid one
+    # cantools refuses (OverflowError); the codec's reference path masked the value to the
+    # width (1 << 24 was sent as 0): a wrong value went out as a different valid one
     dbc = (
         HEAD
         + 'BO_ 300 U: 3 A\n SG_ s : 0|24@1+ (1,0) [0|0] "" B\n'
