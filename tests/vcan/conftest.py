@@ -53,3 +53,30 @@ def vcan_channel() -> str:
             pytrace=False,
         )
     return VCAN
+
+
+def in_vm() -> bool:
+    """True inside the suite's virtme-ng VM only (scripts/vcan_suite.sh sets HIL_IN_VM=1 and
+    virtme-ng boots with its own kernel command line): the guard of anything that changes the
+    machine itself (the wall clock, mounts), which must never run on a host."""
+    try:
+        cmdline = Path("/proc/cmdline").read_text()
+    except OSError:
+        return False
+    return os.environ.get("HIL_IN_VM") == "1" and "virtme" in cmdline
+
+
+@pytest.fixture(scope="session")
+def vcan_pair(vcan_channel: str) -> tuple[str, str]:
+    """vcan0 and a second interface, vcan1 (created here as root when missing), for a relay
+    between the daemon's bus and the emulator's."""
+    second = "vcan1"
+    if not Path(f"/sys/class/net/{second}").exists() and os.geteuid() == 0:
+        import subprocess
+
+        subprocess.run(["ip", "link", "add", "dev", second, "type", "vcan"], check=False)
+        subprocess.run(["ip", "link", "set", "up", second], check=False)
+    problem = vcan_problem(second)
+    if problem:
+        pytest.fail(f"{second} not available: {problem}", pytrace=False)
+    return vcan_channel, second
