@@ -245,7 +245,9 @@ class Relay:
         self.injections = [Injection.from_json(d, now_s) for d in req.get("inject", [])]
         taps = {}
         for d in req.get("taps", []):
-            taps[(d["dir"], int(d["id"]))] = Tap(d["dir"], int(d["id"]), bytes.fromhex(d["mask"]))
+            taps[(d["dir"], int(d["id"]))] = Tap(
+                d["dir"], int(d["id"]), bytes.fromhex(d["mask"]).ljust(8, b"\0")
+            )
         for key, old in self.taps.items():  # a tap kept goes on from what it last noted
             if key in taps:
                 taps[key].last = old.last
