@@ -229,7 +229,10 @@ class Relay:
         inj.sent += 1
         for side in SIDES if inj.side == "both" else (inj.side,):
             self.send(side, can_id, data)
-            self.note("inject", f"to{side}", can_id, data)
+            if inj.kind == "counter":  # a flood is only counted: a line each would cost more
+                self.note("inject", f"to{side}", can_id, data)
+            else:
+                self.counts[f"to{side}:random:inject"] += 1
 
     def next_wait(self, now_s: float) -> float:
         times = [d[0] for d in self.delayed[:1]] + [h[0] for h in self.held.values()]

@@ -88,6 +88,7 @@ class Bench:
     daemon: subprocess.Popen | None = None
     emu_stats: list[Path] = field(default_factory=list)
     last_second_master: Window | None = None
+    one_shots: list[subprocess.Popen] = field(default_factory=list)
 
     @property
     def control(self) -> Path:
@@ -219,6 +220,17 @@ def bench(vcan_pair, tmp_path_factory):
         print("FAULT-TABLE " + json.dumps(ROWS), flush=True)
 
 
+@pytest.fixture(autouse=True)
+def _reap_one_shots(bench):
+    """A one-shot daemon left running by a failed case is killed: the next needs the rig."""
+    yield
+    while bench.one_shots:
+        p = bench.one_shots.pop()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
 # ---- reading a window back -------------------------------------------------------------
 
 
@@ -275,19 +287,26 @@ class Window:
     actions: list[dict]
     before: dict
     after: dict
+    relay_counts: dict  # what the relay did while the rules were on
+
+
+def counted(w: Window, key: str) -> int:
+    return w.relay_counts.get(key, 0)
 
 
 def window(b: Bench, cycles: int, rules=(), inject=()) -> Window:
     """The rules on for ``cycles`` cycles, then 0.5 s clean; the cycles and actions of it."""
     before = b.status()["stats"]
     t0 = time.monotonic_ns()
-    b.set(rules, inject)
+    c0 = b.set(rules, inject)["counts"]
     b.wait_cycles(cycles)
-    b.set()
+    c1 = b.set()["counts"]
     time.sleep(0.5)  # late frames land, the counters settle
     after = b.status()["stats"]
     t1 = time.monotonic_ns()
-    return Window(t0, t1, cycles_between(b.log(), t0, t1), b.actions(t0, t1), before, after)
+    diff = {k: v - c0.get(k, 0) for k, v in c1.items()}
+    cyc = cycles_between(b.log(), t0, t1)
+    return Window(t0, t1, cyc, b.actions(t0, t1), before, after, diff)
 
 
 def account(w: Window) -> dict:
@@ -415,7 +434,8 @@ def test_a_flood_of_foreign_frames_costs_no_measurement(bench) -> None:
     flood = {"side": "both", "kind": "random", "rate_hz": 500, "exclude": ours}
     w = window(bench, 150, inject=[flood])
     acc = account(w)
-    injected = sum(1 for a in w.actions if a["action"] == "inject") // 2
+    injected = counted(w, "toa:random:inject")
+    assert counted(w, "tob:random:inject") == injected
     assert injected > 100
     assert acc["missing"] == acc["late"]
     assert w.after["bus"].get("rx_kernel_drops", 0) == w.before["bus"].get("rx_kernel_drops", 0)
@@ -553,7 +573,9 @@ def test_emulator_hung_faults_on_missing_encoders_and_its_watchdog_zeroes_on_res
     the 21st cycle without ENCODER; at SIGCONT the emulator's watchdog, expired, trips first
     (its input to 0) before it serves the queued frames."""
     emu = bench.emu
+    t_stop = time.monotonic()
     f = fault_case(bench, [], ("ENCODER",), act=lambda: emu.send_signal(signal.SIGSTOP))
+    time.sleep(max(0.0, t_stop + 1.5 * WATCHDOG_S - time.monotonic()))  # its watchdog expires
     t_cont = time.monotonic_ns()
     emu.send_signal(signal.SIGCONT)
     time.sleep(2.0)
@@ -700,6 +722,7 @@ def one_shot(b: Bench, cfg: Path) -> tuple[subprocess.Popen, int]:
         cwd=ROOT,
         preexec_fn=_default_stop_signals,
     )
+    b.one_shots.append(proc)
     try:
         watcher.wait(COMMAND, lambda v: int(v["enable"]) == 1)
     finally:
@@ -733,14 +756,16 @@ def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(b
     zeroes its input; the writer sees its parent gone and finishes a valid log (only the
     last cycles never handed to it are lost). An OOM kill is the kernel's SIGKILL: a cgroup
     whose memory.max is below the daemon's use."""
+    cgroup = None if how == "SIGKILL" else oom_cgroup()
     cfg = bench.config(f"killed-{how.split()[0].lower()}")
     proc, t_run = one_shot(bench, cfg)
     writer = children(proc.pid)
     t_kill = time.monotonic_ns()
-    if how == "SIGKILL":
+    if cgroup is None:
         proc.kill()
     else:
-        oom_kill(proc.pid)
+        (cgroup / "cgroup.procs").write_text(str(proc.pid))  # the daemon alone, not its writer
+        (cgroup / "memory.max").write_text(str(8 << 20))  # below its use: the OOM killer
     rc, out, _ = finish(proc, 120)
     assert rc == -signal.SIGKILL
     last_cmd = last_command_before(bench, t_run, time.monotonic_ns())
@@ -766,15 +791,20 @@ def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(b
     )
 
 
-def oom_kill(pid: int) -> None:
-    cg = Path("/sys/fs/cgroup/hil-faults-oom")
-    if not in_vm() or not Path("/sys/fs/cgroup/cgroup.controllers").exists():
-        pytest.skip("a cgroup v2 OOM kill: inside the VM only")
-    with open("/sys/fs/cgroup/cgroup.subtree_control", "w") as f:
-        f.write("+memory")
+def oom_cgroup() -> Path:
+    """A cgroup v2 group with the memory controller (cgroup2 mounted if it is not): a
+    process moved into it and its memory.max set below its use is OOM-killed by the kernel."""
+    if not in_vm():
+        pytest.skip("an OOM kill through a cgroup: inside the VM only")
+    root = Path("/sys/fs/cgroup")
+    if not (root / "cgroup.controllers").exists():
+        subprocess.run(["mount", "-t", "cgroup2", "none", str(root)], check=False)
+    if "memory" not in (root / "cgroup.controllers").read_text().split():
+        pytest.skip("no cgroup v2 memory controller in this kernel")
+    (root / "cgroup.subtree_control").write_text("+memory")
+    cg = root / "hil-faults-oom"
     cg.mkdir(exist_ok=True)
-    (cg / "cgroup.procs").write_text(str(pid))
-    (cg / "memory.max").write_text(str(8 << 20))
+    return cg
 
 
 def wait_gone(pid: int, timeout_s: float = 60.0) -> None:
