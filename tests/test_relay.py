@@ -27,7 +27,7 @@ class Recorder:
 
 def make(seed: int = 1) -> tuple[R.Relay, Recorder, Recorder]:
     a, b = Recorder(), Recorder()
-    return R.Relay({"a": a, "b": b}, io.StringIO(), random.Random(seed)), a, b
+    return R.Relay({"a": a, "b": b}, io.StringIO(), random.Random(seed), seed), a, b
 
 
 def frame(i: int) -> bytes:
@@ -52,8 +52,8 @@ def test_drops_are_seeded_counted_and_noted_one_line_each() -> None:
     r.configure({"rules": [{"dir": "b2a", "id": ENC, "drop": 0.1}]})
     for i in range(1000):
         r.forward("b2a", ENC, frame(i), 0.0)
-    # the same draws, made here: a frame is dropped when its draw is below the rate
-    rng = random.Random(7)
+    # the rule's own draws, made here: a frame is dropped when its draw is below the rate
+    rng = random.Random(f"7:b2a:{ENC}")
     expected = [i for i in range(1000) if rng.random() < 0.1]
     dropped = [a_["data"] for a_ in actions(r) if a_["action"] == "drop"]
     assert dropped == [frame(i).hex() for i in expected]
@@ -152,3 +152,19 @@ def test_bad_requests_are_refused_by_name() -> None:
     with pytest.raises(ValueError, match="dir a2b or b2a"):
         r.configure({"rules": [{"dir": "sideways", "id": 1}]})
     assert r.answer({"op": "explode"})["ok"] is False
+
+
+def test_a_rule_draws_from_its_own_seed_whatever_else_passes() -> None:
+    """The i-th ENCODER meets the same draw with or without other traffic and injections."""
+
+    def dropped(with_noise: bool) -> list[str]:
+        r, _, _ = make(seed=3)
+        r.configure({"rules": [{"dir": "b2a", "id": ENC, "drop": 0.2}]})
+        for i in range(300):
+            if with_noise:
+                r.rng.random()  # the flood's draws
+                r.forward("a2b", CMD, frame(i), 0.0)
+            r.forward("b2a", ENC, frame(i), 0.0)
+        return [a_["data"] for a_ in actions(r) if a_["action"] == "drop"]
+
+    assert dropped(False) == dropped(True) != []

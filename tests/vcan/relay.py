@@ -63,9 +63,12 @@ class Rule:
     reorder: float = 0.0
     hold_s: float = 1.0
     burst_left: int = 0
+    #: its own draws: the i-th frame through a rule meets the i-th draw of the seed, whatever
+    #: else the relay does meanwhile
+    rng: random.Random = field(default_factory=random.Random)
 
     @classmethod
-    def from_json(cls, d: dict) -> Rule:
+    def from_json(cls, d: dict, seed: int = 0) -> Rule:
         known = {"dir", "id", "drop", "burst", "delay_s", "duplicate", "reorder", "hold_s"}
         unknown = set(d) - known
         if unknown or d.get("dir") not in ("a2b", "b2a"):
@@ -79,6 +82,7 @@ class Rule:
             float(d.get("duplicate", 0.0)),
             float(d.get("reorder", 0.0)),
             float(d.get("hold_s", 1.0)),
+            rng=random.Random(f"{seed}:{d['dir']}:{int(d['id'])}"),
         )
 
 
@@ -126,7 +130,8 @@ class Relay:
 
     socks: dict[str, socket.socket]
     actions: object  # a text file
-    rng: random.Random
+    rng: random.Random  # the random flood's
+    seed: int = 0  # each rule's draws
     rules: dict[tuple[str, int], Rule] = field(default_factory=dict)
     injections: list[Injection] = field(default_factory=list)
     taps: dict[tuple[str, int], Tap] = field(default_factory=dict)
@@ -161,7 +166,7 @@ class Relay:
         if rule is None:
             self._out(direction, can_id, data)
             return
-        if rule.burst_left > 0 or (rule.drop and self.rng.random() < rule.drop):
+        if rule.burst_left > 0 or (rule.drop and rule.rng.random() < rule.drop):
             rule.burst_left = (rule.burst_left or rule.burst) - 1
             self.note("drop", direction, can_id, data)
             return
@@ -171,12 +176,12 @@ class Relay:
             heapq.heappush(self.delayed, (now_s + rule.delay_s, self._tie, direction, can_id, data))
             return
         key = (direction, can_id)
-        if rule.reorder and key not in self.held and self.rng.random() < rule.reorder:
+        if rule.reorder and key not in self.held and rule.rng.random() < rule.reorder:
             self.note("reorder", direction, can_id, data)
             self.held[key] = (now_s + rule.hold_s, data)
             return
         self._out(direction, can_id, data)
-        if rule.duplicate and self.rng.random() < rule.duplicate:
+        if rule.duplicate and rule.rng.random() < rule.duplicate:
             self.note("duplicate", direction, can_id, data)
             self._out(direction, can_id, data)
 
@@ -244,7 +249,8 @@ class Relay:
     def configure(self, req: dict) -> None:
         """``set``: replace the rules, injections and taps with the request's."""
         now_s = time.monotonic()
-        self.rules = {(r.direction, r.can_id): r for r in map(Rule.from_json, req.get("rules", []))}
+        rules = [Rule.from_json(d, self.seed) for d in req.get("rules", [])]
+        self.rules = {(r.direction, r.can_id): r for r in rules}
         self.injections = [Injection.from_json(d, now_s) for d in req.get("inject", [])]
         taps = {}
         for d in req.get("taps", []):
@@ -328,6 +334,7 @@ def run(args: argparse.Namespace) -> int:
             {s: open_side(c) for s, c in zip(SIDES, (args.a, args.b), strict=True)},
             actions,
             random.Random(args.seed),
+            args.seed,
         )
         fds = {relay.socks["a"].fileno(): "a", relay.socks["b"].fileno(): "b"}
         while not stop:
