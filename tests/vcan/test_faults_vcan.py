@@ -41,10 +41,10 @@ from tests.vcan.test_daemon_vcan import (
     _ctl,
     _default_stop_signals,
     finish,
-    start_emulator,
     stop,
     write_config,
 )
+from tests.vcan.warm import WarmProcess
 
 pytestmark = pytest.mark.vcan
 
@@ -61,6 +61,7 @@ WATCHDOG_S = 40 * PERIOD_S  # the emulator's command watchdog
 HEARTBEAT_TIMEOUT_S = 5.0  # the VM stalls the emulator for seconds under load
 START_S = 600.0
 RELAY = Path(relay.__file__)
+WARM = RELAY.with_name("warm.py")
 #: what the relay notes of every frame: the emulator's ENCODER (seq, status), HEARTBEAT and
 #: EMCY as it sent them; every COMMAND (seq, mode, flags) as the emulator received it
 TAPS = [
@@ -95,11 +96,12 @@ class Bench:
     tmp: Path
     channels: tuple[str, str]
     relay: subprocess.Popen | None = None
-    emu: subprocess.Popen | None = None
-    daemon: subprocess.Popen | None = None
+    warm: subprocess.Popen | None = None
+    emu: WarmProcess | None = None
+    daemon: WarmProcess | None = None
     emu_stats: list[Path] = field(default_factory=list)
     last_second_master: Window | None = None
-    one_shots: list[subprocess.Popen] = field(default_factory=list)
+    one_shots: list[WarmProcess] = field(default_factory=list)
 
     @property
     def control(self) -> Path:
@@ -108,6 +110,14 @@ class Bench:
     @property
     def actions_path(self) -> Path:
         return self.tmp / "relay-actions.jsonl"
+
+    @property
+    def starter(self) -> Path:
+        return self.tmp / "warm.sock"
+
+    def spawn(self, entry: str, *argv: str) -> WarmProcess:
+        """``hil ARGV`` or the emulator, forked from the warm starter (tests/vcan/warm.py)."""
+        return WarmProcess(self.starter, entry, [str(a) for a in argv], self.tmp, ROOT)
 
     @property
     def sock(self) -> Path:
@@ -156,8 +166,16 @@ class Bench:
         self.emu_stats.append(stats)
         watcher = Watcher(self.channels[0], HEARTBEAT)  # through the relay: both are up
         try:
-            self.emu = start_emulator(
-                self.emu_config(), self.tmp, "--lockstep", "--stats-json", str(stats)
+            self.emu = self.spawn(
+                "emulator",
+                self.emu_config(),
+                "--no-state-log",
+                "-q",
+                "--boot-file",
+                self.tmp / "boot",
+                "--lockstep",
+                "--stats-json",
+                stats,
             )
             watcher.wait(HEARTBEAT)
         finally:
@@ -168,10 +186,15 @@ class Bench:
 
     def wait_state(self, want: str, timeout: float = START_S) -> dict:
         end = time.monotonic() + timeout
+        told = time.monotonic()
         while time.monotonic() < end:
             st = self.status()
             if st["state"] == want:
                 return st
+            if time.monotonic() - told > 30:  # where a slow start is
+                told = time.monotonic()
+                stats = {k: st["stats"][k] for k in ("encoder_missing", "stale_encoder")}
+                progress(f"waiting for {want}: {st['state']}, {st['cycles']} cycles, {stats}")
             time.sleep(0.05)
         raise AssertionError(f"state {want} not reached within {timeout} s (last: {st})")
 
@@ -194,6 +217,9 @@ class Bench:
 @pytest.fixture(scope="module")
 def bench(vcan_pair, tmp_path_factory):
     b = Bench(tmp_path_factory.mktemp("faults"), vcan_pair)
+    b.warm = subprocess.Popen(
+        [sys.executable, str(WARM), str(b.starter)], cwd=ROOT, preexec_fn=_default_stop_signals
+    )
     b.relay = subprocess.Popen(
         [sys.executable, str(RELAY), "--a", vcan_pair[0], "--b", vcan_pair[1]]
         + ["--control", str(b.control), "--actions", str(b.actions_path)],
@@ -202,24 +228,20 @@ def bench(vcan_pair, tmp_path_factory):
         preexec_fn=_default_stop_signals,
     )
     end = time.monotonic() + START_S
-    while not b.control.exists() and time.monotonic() < end:
-        time.sleep(0.1)
-    b.set()
-    progress("relay up")
     try:
+        for path, proc in ((b.control, b.relay), (b.starter, b.warm)):
+            while not path.exists() and time.monotonic() < end and proc.poll() is None:
+                time.sleep(0.1)
+        b.set()
+        progress("relay and warm starter up")
         b.start_emulator()
         progress("emulator up")
-        cmd = [sys.executable, "-m", "hil", "run", str(b.config("operated")), "--json", "-q"]
-        b.daemon = subprocess.Popen(
-            cmd + ["--ctl-socket", str(b.sock)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-            preexec_fn=_default_stop_signals,
+        b.daemon = b.spawn(
+            "hil", "run", b.config("operated"), "--json", "-q", "--ctl-socket", b.sock
         )
         while not b.sock.exists() and time.monotonic() < end and b.daemon.poll() is None:
             time.sleep(0.1)
+        progress(f"daemon's control socket up (exit {b.daemon.poll()})")
         b.wait_state("ready")
         progress("daemon ready")
         assert _ctl(b.sock, cmd="arm")["ok"]
@@ -230,8 +252,9 @@ def bench(vcan_pair, tmp_path_factory):
         for p in (b.daemon, b.emu):
             if p is not None:
                 stop(p)
-        if b.relay is not None:
-            stop(b.relay)
+        for p in (b.relay, b.warm):
+            if p is not None:
+                stop(p)
         print("FAULT-TABLE " + json.dumps(ROWS), flush=True)
 
 
@@ -726,18 +749,10 @@ def test_daemon_sigterm_stops_through_the_ramp_exit_0(bench) -> None:
 # ---- one-shot daemons: cases that end the daemon ----------------------------------------
 
 
-def one_shot(b: Bench, cfg: Path) -> tuple[subprocess.Popen, int]:
+def one_shot(b: Bench, cfg: Path) -> tuple[WarmProcess, int]:
     """``hil run --arm`` until it is running (a COMMAND with enable on vcan0)."""
     watcher = Watcher(b.channels[0], COMMAND)
-    cmd = [sys.executable, "-m", "hil", "run", str(cfg), "--json", "-q", "--arm"]
-    proc = subprocess.Popen(
-        cmd + ["--duration", "600"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-        preexec_fn=_default_stop_signals,
-    )
+    proc = b.spawn("hil", "run", cfg, "--json", "-q", "--arm", "--duration", "600")
     b.one_shots.append(proc)
     try:
         watcher.wait(COMMAND, lambda v: int(v["enable"]) == 1)
@@ -915,14 +930,7 @@ def test_read_only_log_folder_is_refused_before_anything_is_sent_exit_2(bench) -
     try:
         cfg = bench.config("read-only", logging={"dir": str(ro)})
         t0 = time.monotonic_ns()
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "hil", "run", str(cfg), "--json", "-q", "--arm"],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-            preexec_fn=_default_stop_signals,
-        )
+        proc = bench.spawn("hil", "run", cfg, "--json", "-q", "--arm")
         rc, out, err = finish(proc, 300)
         assert rc == 2, (out, err)
         assert "logging.dir" in err and "Traceback" not in err, err
