@@ -8,7 +8,7 @@ CLOCK_MONOTONIC like the daemon's ``t_*_ns``; the emulator's own counters come a
 
 One relay, one emulator and one operated daemon (``--ctl-socket``) are shared by the cases
 that the daemon survives (each FAULT is reset and the daemon re-armed); the cases that end a
-daemon run a one-shot ``hil run --arm`` each. T = 20 ms (the VM runs Python ~6x slower).
+daemon run a one-shot ``hil run --arm`` each. T = 50 ms (PERIOD_S: what the loaded VM holds).
 Each case prints a row of the closing table (docs/faults.md) as ``FAULT-ROW {json}``.
 
 Accounting of a window (no wall-clock bound is asserted): a cycle without its ENCODER is
@@ -42,7 +42,6 @@ from tests.vcan.test_daemon_vcan import (
     _default_stop_signals,
     finish,
     stop,
-    write_config,
 )
 from tests.vcan.warm import WarmProcess
 
@@ -62,6 +61,7 @@ HEARTBEAT_TIMEOUT_S = 5.0  # the VM stalls the emulator for seconds under load
 START_S = 600.0
 RELAY = Path(relay.__file__)
 WARM = RELAY.with_name("warm.py")
+PLANT_CONFIG = ROOT / "configs" / "dulf_dc_motor.yaml"
 #: what the relay notes of every frame: the emulator's ENCODER (seq, status), HEARTBEAT and
 #: EMCY as it sent them; every COMMAND (seq, mode, flags) as the emulator received it
 TAPS = [
@@ -124,21 +124,22 @@ class Bench:
         return self.tmp / "ctl.sock"
 
     def config(self, name: str, **extra) -> Path:
-        cfg = write_config(
-            self.tmp,
-            self.channels[0],
-            name,
-            WATCHDOG_S,
-            period_s=PERIOD_S,
-            encoder_timeout_s=ENCODER_TIMEOUT_S,
-            max_missed_cycles=MAX_MISSED,
+        """The DC motor of Dulf et al. (its plant costs 0.1 ms of host CPU per 50 ms SYNC;
+        the three-inertia rig 1.8 ms, which the VM makes longer than the ENCODER timeout)."""
+        data = yaml.safe_load(PLANT_CONFIG.read_text())
+        data["name"] = name
+        data["bus"] = {"interface": "socketcan", "channel": self.channels[0]}
+        data["rig"].update(watchdog_s=WATCHDOG_S, sync_timeout_s=5.0)
+        data["timing"].update(
+            period_s=PERIOD_S, encoder_timeout_s=ENCODER_TIMEOUT_S, max_missed_cycles=MAX_MISSED
         )
-        data = yaml.safe_load(cfg.read_text())
+        data["logging"] = {"dir": str(self.tmp / "logs")}
         data["operation"] = {"rig_heartbeat_timeout_s": HEARTBEAT_TIMEOUT_S}
         data["setpoint"] = {"steps": [[0.0, 10.0]]}
         data["logging"]["flush_interval_s"] = 0.25
         for key, value in extra.items():
             data.setdefault(key, {}).update(value)
+        cfg = self.tmp / f"{name}.yaml"
         cfg.write_text(yaml.safe_dump(data))
         return cfg
 
@@ -398,10 +399,10 @@ def test_dropped_encoders_are_counted_missing_and_never_fault(bench, label, rule
     assert delta(w, "encoder_missing") == len(acc["missing"])
     assert all(c["state"] == "running" for c in w.cyc)
     by_seq = {c["seq"]: c for c in w.cyc}
-    for s in acc["drop"]:  # a held count and still a COMMAND (mode 1: torque)
+    for s in acc["drop"]:  # the count held
         if s - 1 in by_seq and not by_seq[s - 1]["encoder_missing"]:
             assert by_seq[s]["count"] == by_seq[s - 1]["count"]
-        assert by_seq[s]["command_mode"] != 0
+        assert by_seq[s]["command_mode"] != 0  # still a COMMAND in the rig's own mode
     if rule.get("burst"):
         assert max(c["missed_in_a_row"] for c in w.cyc) >= 5
     row(
