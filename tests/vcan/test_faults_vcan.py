@@ -49,15 +49,16 @@ pytestmark = pytest.mark.vcan
 
 PROTO = Protocol()
 IDS = PROTO.ids
-#: the daemon's period: 50 ms by default, what a software-emulated VM on a loaded 2-core host
-#: holds through two relay hops (at 20 ms and a 16 ms ENCODER timeout the daemon, under load
-#: average 14, never got one measurement in time and stayed in init); HIL_FAULTS_PERIOD_S
-#: sets another (the bounds below scale with it)
-PERIOD_S = float(os.environ.get("HIL_FAULTS_PERIOD_S", "0.05"))
+#: the daemon's period: 200 ms by default, what a software-emulated VM on a loaded 2-core host
+#: held through two relay hops (measured under load average 12-14: at 20 ms with the
+#: three-inertia rig no measurement ever came in time; at 50 ms with the DC motor the loop ran
+#: 3.5 cycles/s, skipping most deadlines); HIL_FAULTS_PERIOD_S sets another (the bounds below
+#: scale with it; the VM passes no environment: edit the default to try 20 ms on a quiet host)
+PERIOD_S = float(os.environ.get("HIL_FAULTS_PERIOD_S", "0.2"))
 ENCODER_TIMEOUT_S = 0.8 * PERIOD_S
-MAX_MISSED = 20  # > the deadlines a 200 ms SIGSTOP skips; 1 s of VM stall at 50 ms
+MAX_MISSED = 20  # > the deadlines a 200 ms SIGSTOP skips
 WATCHDOG_S = 40 * PERIOD_S  # the emulator's command watchdog
-HEARTBEAT_TIMEOUT_S = 5.0  # the VM stalls the emulator for seconds under load
+HEARTBEAT_TIMEOUT_S = 2 * MAX_MISSED * PERIOD_S  # a silent rig: the ENCODER rule trips first
 START_S = 600.0
 RELAY = Path(relay.__file__)
 WARM = RELAY.with_name("warm.py")
@@ -201,8 +202,9 @@ class Bench:
 
     def wait_cycles(self, n: int) -> None:
         end = self.status()["cycles"] + n
+        time.sleep(0.9 * n * PERIOD_S)  # no polling while the loop has the cores
         while self.status()["cycles"] < end:
-            time.sleep(0.1)
+            time.sleep(0.5)
 
     def rearm(self) -> None:
         """Back to running after a FAULT: reset (to init), ready, arm."""
@@ -273,9 +275,15 @@ def _reap_one_shots(bench):
 # ---- reading a window back -------------------------------------------------------------
 
 
-def cycles_between(path: Path, t0_ns: int, t1_ns: int) -> list[dict]:
-    time.sleep(0.6)  # past the writer's 0.25 s flush
-    return [c for c in LogReader(path).records(CYCLE) if t0_ns <= c["t_sync_ns"] < t1_ns]
+def cycles_between(path: Path, t0_ns: int, t1_ns: int, timeout_s: float = 120.0) -> list[dict]:
+    """The cycle records of [t0_ns, t1_ns), once the log has them all: the writer, a process
+    of its own, runs behind the loop in a loaded VM (a first read once had 15 of 80)."""
+    end = time.monotonic() + timeout_s
+    while True:
+        time.sleep(0.5)  # past the writer's 0.25 s flush
+        cyc = list(LogReader(path).records(CYCLE))
+        if (cyc and cyc[-1]["t_sync_ns"] >= t1_ns) or time.monotonic() > end:
+            return [c for c in cyc if t0_ns <= c["t_sync_ns"] < t1_ns]
 
 
 def events_between(path: Path, first_seq: int) -> list[str]:
@@ -374,7 +382,7 @@ def delta(w: Window, key: str) -> int:
 
 def test_baseline_every_missing_encoder_was_answered_late(bench) -> None:
     """No rule: the daemon runs; a cycle without its ENCODER is only the VM's lateness."""
-    w = window(bench, 80)
+    w = window(bench, 40)
     acc = account(w)
     assert acc["drop"] == set() and all(c["state"] == "running" for c in w.cyc)
     row("baseline (no fault)", "nothing", "-", "-", f"{len(acc['late'])} late of {len(w.cyc)}", "-")
@@ -383,9 +391,9 @@ def test_baseline_every_missing_encoder_was_answered_late(bench) -> None:
 @pytest.mark.parametrize(
     ("label", "rule", "cycles"),
     [
-        ("ENCODER dropped 1 %", {"drop": 0.01}, 300),
-        ("ENCODER dropped 10 %", {"drop": 0.10}, 100),
-        ("ENCODER dropped in bursts of 5", {"drop": 0.02, "burst": 5}, 200),
+        ("ENCODER dropped 1 %", {"drop": 0.01}, 150),
+        ("ENCODER dropped 10 %", {"drop": 0.10}, 60),
+        ("ENCODER dropped in bursts of 5", {"drop": 0.02, "burst": 5}, 100),
     ],
 )
 def test_dropped_encoders_are_counted_missing_and_never_fault(bench, label, rule, cycles) -> None:
@@ -416,9 +424,9 @@ def test_dropped_encoders_are_counted_missing_and_never_fault(bench, label, rule
 
 
 def test_encoder_delayed_half_a_period_arrives_within_the_timeout(bench) -> None:
-    """Expected: 10 ms is inside encoder_timeout_s (16 ms): the cycles take their ENCODER
-    10 ms later; a miss is only the VM's lateness on top."""
-    w = window(bench, 60, [{"dir": "b2a", "id": IDS[ENCODER], "delay_s": 0.5 * PERIOD_S}])
+    """Expected: 0.5 T is inside encoder_timeout_s (0.8 T): the cycles take their ENCODER
+    0.5 T later; a miss is only the VM's lateness on top."""
+    w = window(bench, 40, [{"dir": "b2a", "id": IDS[ENCODER], "delay_s": 0.5 * PERIOD_S}])
     acc = account(w)
     delayed = acc["delay"]
     got = [c for c in w.cyc if c["seq"] in delayed and not c["encoder_missing"]]
@@ -428,7 +436,7 @@ def test_encoder_delayed_half_a_period_arrives_within_the_timeout(bench) -> None
     assert all(c["state"] == "running" for c in w.cyc)
     row(
         "ENCODER delayed 0.5 T",
-        f"{len(delayed)} delayed 10 ms",
+        f"{len(delayed)} delayed 0.5 T",
         "-",
         "- (no fault)",
         f"{len(acc['missing'])} late of {len(w.cyc)}",
@@ -439,7 +447,7 @@ def test_encoder_delayed_half_a_period_arrives_within_the_timeout(bench) -> None
 def test_duplicated_encoders_are_counted_stale_and_cost_nothing(bench) -> None:
     """Expected: the copy comes after its cycle took the first: counted stale_encoder, never
     a missing cycle of its own."""
-    w = window(bench, 80, [{"dir": "b2a", "id": IDS[ENCODER], "duplicate": 0.2}])
+    w = window(bench, 40, [{"dir": "b2a", "id": IDS[ENCODER], "duplicate": 0.2}])
     acc = account(w)
     dups = len(of(w.actions, "duplicate", "b2a", ENCODER))
     assert dups > 0
@@ -452,7 +460,7 @@ def test_duplicated_encoders_are_counted_stale_and_cost_nothing(bench) -> None:
 def test_reordered_encoders_cost_their_cycle_and_are_counted_stale(bench) -> None:
     """Expected: an ENCODER held behind the next one misses its cycle (missing) and arrives
     as a stale one; the next cycle gets its own."""
-    w = window(bench, 80, [{"dir": "b2a", "id": IDS[ENCODER], "reorder": 0.1}])
+    w = window(bench, 40, [{"dir": "b2a", "id": IDS[ENCODER], "reorder": 0.1}])
     acc = account(w)
     swapped = acc["reorder"]
     assert swapped and swapped <= acc["missing"]
@@ -472,7 +480,7 @@ def test_a_flood_of_foreign_frames_costs_no_measurement(bench) -> None:
     them, no measurement is lost to them and no kernel queue overflows."""
     ours = sorted(IDS.values())
     flood = {"side": "both", "kind": "random", "rate_hz": 200, "exclude": ours}
-    w = window(bench, 80, inject=[flood])
+    w = window(bench, 40, inject=[flood])
     acc = account(w)
     injected = counted(w, "toa:random:inject")
     assert counted(w, "tob:random:inject") == injected
@@ -492,9 +500,9 @@ def test_a_flood_of_foreign_frames_costs_no_measurement(bench) -> None:
 
 def test_command_dropped_10_percent_the_rig_holds_its_input(bench) -> None:
     """Expected: the daemon cannot see a lost COMMAND; the rig holds its last input for that
-    period; its watchdog (1 s) is far: no FAULT. No dropped COMMAND is among those
+    period; its watchdog (40 T) is far: no FAULT. No dropped COMMAND is among those
     delivered."""
-    w = window(bench, 100, [{"dir": "a2b", "id": IDS[COMMAND], "drop": 0.1}])
+    w = window(bench, 50, [{"dir": "a2b", "id": IDS[COMMAND], "drop": 0.1}])
     drops = of(w.actions, "drop", "a2b", COMMAND)
     delivered = {command_of(a)[0] for a in of(w.actions, "tap", "a2b", COMMAND)}
     assert drops and not {command_of(a)[0] for a in drops} & delivered
@@ -510,11 +518,17 @@ def test_command_dropped_10_percent_the_rig_holds_its_input(bench) -> None:
 
 
 def test_second_master_sync_is_answered_but_never_taken_for_ours(bench) -> None:
-    """Expected: a second master's SYNC (10 Hz, its own count) reaches the emulator, whose
+    """Expected: a second master's SYNC (one per 2 T, its own count) reaches the emulator, whose
     answers the daemon counts stale (their seq is not the cycle's) unless the low byte
     happens to equal the cycle's; the daemon keeps running."""
-    second = {"side": "b", "kind": "counter", "id": IDS[SYNC], "rate_hz": 10, "start": 40000}
-    w = window(bench, 80, inject=[second])
+    second = {
+        "side": "b",
+        "kind": "counter",
+        "id": IDS[SYNC],
+        "rate_hz": 0.5 / PERIOD_S,
+        "start": 40000,
+    }
+    w = window(bench, 40, inject=[second])
     foreign = len([a for a in w.actions if a["action"] == "inject"])
     assert foreign > 5
     assert delta(w, "stale_encoder") >= foreign - 2  # the window's edges
@@ -522,7 +536,7 @@ def test_second_master_sync_is_answered_but_never_taken_for_ours(bench) -> None:
     bench.last_second_master = w
     row(
         "second master's SYNC",
-        f"{foreign} SYNCs at 10 Hz",
+        f"{foreign} SYNCs, one per 2 T",
         "not detected (xfail)",
         "- (no fault)",
         "measurements taken from its answers when seq collides",
@@ -577,7 +591,7 @@ def test_encoder_delayed_two_periods_faults_after_max_missed(bench) -> None:
     assert f["zero"] == f["fault"]  # the FAULT cycle's own COMMAND is mode 0
     row(
         "ENCODER delayed 2 T",
-        "every ENCODER +40 ms",
+        "every ENCODER + 2 T",
         detected,
         f["zero"] - first_missing + 1,
         "none (the log has every cycle)",
@@ -587,7 +601,7 @@ def test_encoder_delayed_two_periods_faults_after_max_missed(bench) -> None:
 
 
 def test_command_dropped_all_the_rig_watchdog_trips_and_the_daemon_faults(bench) -> None:
-    """Expected: no COMMAND reaches the rig: its watchdog (1 s = 50 cycles) trips, input to 0
+    """Expected: no COMMAND reaches the rig: its watchdog (40 cycles) trips, input to 0
     (its ENCODER says not enabled), its EMCY FAULTs the daemon."""
     rules = [{"dir": "a2b", "id": IDS[COMMAND], "drop": 1.0}]
     f = fault_case(bench, rules, ("EMCY", "watchdog"))
@@ -785,7 +799,7 @@ def children(pid: int) -> list[int]:
 
 @pytest.mark.parametrize("how", ["SIGKILL", "OOM kill"])
 def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(bench, how) -> None:
-    """Expected: no mode 0 from a killed daemon: the emulator's watchdog (1 s) trips and
+    """Expected: no mode 0 from a killed daemon: the emulator's watchdog (40 T) trips and
     zeroes its input; the writer sees its parent gone and finishes a valid log (only the
     last cycles never handed to it are lost). An OOM kill is the kernel's SIGKILL: a cgroup
     whose memory.max is below the daemon's use."""
