@@ -50,9 +50,9 @@ pytestmark = pytest.mark.vcan
 PROTO = Protocol()
 IDS = PROTO.ids
 #: the daemon's period: 200 ms by default, what a software-emulated VM on a loaded 2-core host
-#: held through two relay hops (measured under load average 12-14: at 20 ms with the
-#: three-inertia rig no measurement ever came in time; at 50 ms with the DC motor the loop ran
-#: 3.5 cycles/s, skipping most deadlines); HIL_FAULTS_PERIOD_S sets another (the bounds below
+#: held through two relay hops (measured under load average 12-14: at 50 ms with the
+#: three-inertia rig 8 of 129 cycles had their ENCODER in time; at 50 ms with the DC motor the
+#: loop ran 3.5 cycles/s, skipping most deadlines); HIL_FAULTS_PERIOD_S sets another (the bounds below
 #: scale with it; the VM passes no environment: edit the default to try 20 ms on a quiet host)
 PERIOD_S = float(os.environ.get("HIL_FAULTS_PERIOD_S", "0.2"))
 ENCODER_TIMEOUT_S = 0.8 * PERIOD_S
