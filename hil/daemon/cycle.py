@@ -335,7 +335,7 @@ class Supervisor:
                 self._enter(
                     State.FAULT, f"rig rebooted (boot counter {boot_counter})", self._pending
                 )
-            elif state == "fault":
+            elif state == "fault" and self.state is not State.ARMED:  # armed clears a latch
                 self._enter(State.FAULT, "rig HEARTBEAT in state fault", self._pending)
 
     def rig_emcy(self, code: str) -> None:

@@ -206,12 +206,24 @@ class Bench:
         while self.status()["cycles"] < end:
             time.sleep(0.5)
 
-    def rearm(self) -> None:
-        """Back to running after a FAULT: reset (to init), ready, arm."""
-        assert _ctl(self.sock, cmd="reset")["ok"]
-        self.wait_state("ready", 120)
-        assert _ctl(self.sock, cmd="arm")["ok"]
-        self.wait_state("running", 120)
+    def rearm(self, attempts: int = 4) -> None:
+        """Back to running after a FAULT: reset (to init), ready, arm; again if arming ends
+        in FAULT. Arming clears the rig's latched fault with reset edges judged on the held
+        measurement: in the loaded VM most ENCODERs come late, so the three edges can pass
+        before a fresh status shows the fault cleared ("rig fault does not clear after 3
+        reset edges"; seen after the rig's watchdog trip). An operator arms again."""
+        for attempt in range(1, attempts + 1):
+            assert _ctl(self.sock, cmd="reset")["ok"]
+            self.wait_state("ready", 120)
+            assert _ctl(self.sock, cmd="arm")["ok"]
+            end = time.monotonic() + 120
+            while (st := self.status())["state"] not in ("running", "fault"):
+                assert time.monotonic() < end, st
+                time.sleep(0.2)
+            if st["state"] == "running":
+                return
+            progress(f"arming attempt {attempt} ended in fault: {st['cause']}")
+        raise AssertionError(f"not running after {attempts} arming attempts: {st}")
 
     def log(self) -> Path:
         return Path(self.status()["log"]["path"])
