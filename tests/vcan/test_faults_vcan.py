@@ -347,6 +347,7 @@ class Window:
     before: dict
     after: dict
     relay_counts: dict  # what the relay did while the rules were on
+    pre_missing: int = 0  # missing ENCODERs of the 3 periods before t0
 
 
 def counted(w: Window, key: str) -> int:
@@ -364,9 +365,22 @@ def window(b: Bench, cycles: int, rules=(), inject=()) -> Window:
     after = b.status()["stats"]
     t1 = time.monotonic_ns()
     diff = {k: v - c0.get(k, 0) for k, v in c1.items()}
-    cyc = cycles_between(b.log(), t0, t1)
+    every = cycles_between(b.log(), t0 - round(3 * PERIOD_S * 1e9), t1)
+    cyc = [c for c in every if c["t_sync_ns"] >= t0]
     progress(f"window of {cycles} cycles read back ({len(cyc)} records)")
-    return Window(t0, t1, cyc, b.actions(t0, t1), before, after, diff)
+    w = Window(t0, t1, cyc, b.actions(t0, t1), before, after, diff)
+    w.pre_missing = sum(1 for c in every if c["t_sync_ns"] < t0 and c["encoder_missing"])
+    return w
+
+
+def stale_matches(w: Window, expected: int, late: set[int]) -> None:
+    """The daemon's stale_encoder count over the window's status snapshots equals the
+    copies and late answers of the window's cycles, give or take the late answers at its
+    edges (a cycle just before t0 answered after the first snapshot; one of the last three
+    answered after the second)."""
+    got = delta(w, "stale_encoder")
+    edges = w.pre_missing + len(late & {c["seq"] for c in w.cyc[-3:]})
+    assert expected - edges <= got <= expected + edges, (got, expected, edges)
 
 
 def account(w: Window) -> dict:
@@ -464,7 +478,7 @@ def test_duplicated_encoders_are_counted_stale_and_cost_nothing(bench) -> None:
     dups = len(of(w.actions, "duplicate", "b2a", ENCODER))
     assert dups > 0
     # each copy and each late answer is one stale ENCODER
-    assert delta(w, "stale_encoder") == dups + len(acc["late"])
+    stale_matches(w, dups + len(acc["late"]), acc["late"])
     assert all(c["state"] == "running" for c in w.cyc)
     row("ENCODER duplicated", f"{dups} copies", "counted stale", "- (no fault)", "none", "-")
 
@@ -476,7 +490,7 @@ def test_reordered_encoders_cost_their_cycle_and_are_counted_stale(bench) -> Non
     acc = account(w)
     swapped = acc["reorder"]
     assert swapped and swapped <= acc["missing"]
-    assert delta(w, "stale_encoder") == len(swapped) + len(acc["late"])
+    stale_matches(w, len(swapped) + len(acc["late"]), acc["late"])
     row(
         "ENCODER reordered",
         f"{len(swapped)} swapped",
