@@ -399,3 +399,22 @@ def test_can_player_skips_and_counts_a_bad_frame_record(tmp_path: Path) -> None:
 
     reader = MCAPReader(path)
     assert [m.arbitration_id for m in reader] == [0x121, 0x131] and reader.skipped == 2
+
+
+@pytest.mark.parametrize("where", ["a_file", "a_file/sub", "/dev/null"])
+def test_a_log_folder_that_cannot_be_a_folder_is_a_config_error(tmp_path: Path, where) -> None:
+    """A file (or /dev/null) where the log folder should be, or under its path: status 2
+    naming logging.dir, before the run starts (it was an internal FileExistsError, status 1).
+    A read-only mount takes the same path (tests/vcan/test_faults_vcan.py, as root in the VM)."""
+    (tmp_path / "a_file").write_text("not a folder")
+    target = where if where.startswith("/") else str(tmp_path / where)
+    r = subprocess.run(
+        [*HIL, "sim", "--duration", "0.01", "--log-dir", target],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2, r.stderr
+    assert "config error: logging.dir" in r.stderr and "Traceback" not in r.stderr
+    assert (tmp_path / "a_file").read_text() == "not a folder"

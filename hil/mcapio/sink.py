@@ -762,14 +762,31 @@ def create_log_file(
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
     if rotated and target.suffix == ".mcap":
         target = target.with_name(first_part_name(target.name))
+    try:
+        return _create_exclusive(target, run_name, rotated, flags)
+    except FileExistsError:
+        raise ConfigError(
+            "logging.dir", str(target), "exists; logs are never overwritten"
+        ) from None
+    except NotADirectoryError:
+        raise ConfigError(
+            "logging.dir", str(target), "is not a folder (or a part of its path is not)"
+        ) from None
+    except OSError as exc:  # read-only, permission, a file where the folder should be
+        why = exc.strerror or type(exc).__name__
+        raise ConfigError(
+            "logging.dir", str(target), f"cannot create the log there: {why}"
+        ) from None
+
+
+def _create_exclusive(target: Path, run_name: str | None, rotated: bool, flags: int):
+    from hil.schema import ConfigError
+
     if target.suffix == ".mcap":
         target.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            return target, os.open(target, flags, 0o640)
-        except FileExistsError:
-            raise ConfigError(
-                "logging.dir", str(target), "exists; logs are never overwritten"
-            ) from None
+        return target, os.open(target, flags, 0o640)
+    if target.exists() and not target.is_dir():
+        raise NotADirectoryError(str(target))
     target.mkdir(parents=True, exist_ok=True)
     base = log_file_name(run_name)
     for i in range(1000):

@@ -978,13 +978,6 @@ def test_disk_filling_the_daemon_faults_before_it_is_full_exit_1(bench) -> None:
         subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="daemon defect: logging.dir on a read-only file system ends with exit 1 "
-    "('hil run: error: OSError: [Errno 30] Read-only file system'), not a config error "
-    "(exit 2); as root the permission bits pass and only EROFS shows it "
-    "(hil/mcapio/sink.py create_log_file catches FileExistsError only)",
-)
 def test_read_only_log_folder_is_refused_before_anything_is_sent_exit_2(bench) -> None:
     """Expected: exit 2, a clear error naming logging.dir, no COMMAND on the bus."""
     ro = bench.tmp / "ro-disk"
