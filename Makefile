@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-host test-vcan lint bench venv clean mutation soak experiments
+.PHONY: demo test test-host test-vcan test-faults lint bench venv clean mutation soak experiments
 
 venv: $(STAMP)
 
@@ -27,6 +27,10 @@ test-host: $(STAMP)
 
 test-vcan: $(STAMP)
 	bash scripts/vcan_suite.sh
+
+# The fault-injection suite on vcan (docs/faults.md), not part of `make test` yet: 9-10 min of VM.
+test-faults: $(STAMP)
+	HIL_VCAN_FAULTS=1 bash scripts/vcan_suite.sh -v -s tests/vcan/test_faults_vcan.py
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

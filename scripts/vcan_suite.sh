@@ -42,7 +42,8 @@ mkdir -p "$ROOT/.vcan-reports"
 REPORTS=$(mktemp -d "$ROOT/.vcan-reports/run.XXXXXX")  # one per run: concurrent runs keep apart
 printf -v QARGS '%q ' "${ARGS[@]}"
 GUEST="modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 && cd $(printf %q "$ROOT") && \
-HIL_IN_VM=1 PYTHONDONTWRITEBYTECODE=1 $(printf %q "$PYTEST") -q -p no:cacheprovider $QARGS; \
+HIL_IN_VM=1 HIL_VCAN_FAULTS=${HIL_VCAN_FAULTS:-0} HIL_VCAN_REALTIME=${HIL_VCAN_REALTIME:-0} \
+HIL_FAULTS_PERIOD_S=${HIL_FAULTS_PERIOD_S:-0.2} PYTHONDONTWRITEBYTECODE=1 $(printf %q "$PYTEST") -q -p no:cacheprovider $QARGS; \
 rc=\$?; echo \$rc > $(printf %q "$REPORTS")/exit_status; exit \$rc"
 echo "vcan suite: kernel $(uname -r) has no CAN; booting $KERNEL in a VM (software emulation)"
 PATH=/opt/vng/bin:$PATH timeout --signal=KILL "${HIL_VM_TIMEOUT_S:-1800}" \

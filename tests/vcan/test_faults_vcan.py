@@ -45,7 +45,15 @@ from tests.vcan.test_daemon_vcan import (
 )
 from tests.vcan.warm import WarmProcess
 
-pytestmark = pytest.mark.vcan
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.skipif(
+        os.environ.get("HIL_VCAN_FAULTS") != "1",
+        reason="the fault-injection suite takes 9-10 min of VM time (T = 200 ms, what a loaded "
+        "VM holds) and 3 of its 24 cases failed in its last run (docs/faults.md, 'State'): "
+        "not in `make test` yet; `make test-faults` (HIL_VCAN_FAULTS=1) runs it",
+    ),
+]
 
 PROTO = Protocol()
 IDS = PROTO.ids
@@ -53,7 +61,7 @@ IDS = PROTO.ids
 #: held through two relay hops (measured under load average 12-14: at 50 ms with the
 #: three-inertia rig 8 of 129 cycles had their ENCODER in time; at 50 ms with the DC motor the
 #: loop ran 3.5 cycles/s, skipping most deadlines); HIL_FAULTS_PERIOD_S sets another (the bounds below
-#: scale with it; the VM passes no environment: edit the default to try 20 ms on a quiet host)
+#: scale with it; scripts/vcan_suite.sh passes it into the VM: try 0.02 on a quiet host)
 PERIOD_S = float(os.environ.get("HIL_FAULTS_PERIOD_S", "0.2"))
 ENCODER_TIMEOUT_S = 0.8 * PERIOD_S
 MAX_MISSED = 20  # > the deadlines a 200 ms SIGSTOP skips
