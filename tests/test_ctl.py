@@ -37,6 +37,7 @@ from hil.daemon.ctl import (
     parse_request,
 )
 from hil.schema import REPR_LIMIT, ConfigError
+from tests.child_signals import default_stop_signals
 
 ROOT = Path(__file__).resolve().parent.parent
 STABLE = ROOT / "configs" / "ma_hori_stable.yaml"
@@ -812,6 +813,7 @@ def test_hil_ctl_watch_polls_until_ctrl_c(server: CtlServer, recorder: Recorder)
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil", "ctl", "--socket", str(server.path), "--json", "watch"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+        preexec_fn=default_stop_signals,  # the SIGINT below must reach it as Ctrl-C
     )  # fmt: skip
     try:
         first = json.loads(proc.stdout.readline())

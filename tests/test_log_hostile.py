@@ -28,6 +28,7 @@ from hil.config import LoggingConfig
 from hil.mcapio.can_plugin import frame_record
 from hil.mcapio.filewriter import McapFile
 from hil.mcapio.reader import salvage
+from tests.child_signals import default_stop_signals
 
 HIL = [sys.executable, "-m", "hil"]
 
@@ -223,9 +224,7 @@ def _start_sim(cwd: Path, duration: float, log_dir: str = "logs") -> subprocess.
         stderr=subprocess.PIPE,
         text=True,
         # the signals this test does not send keep their defaults in the CLI process
-        preexec_fn=lambda: [
-            signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM)
-        ],
+        preexec_fn=default_stop_signals,
     )
 
 
@@ -259,9 +258,7 @@ def test_records_dropped_behind_a_stalled_writer_fail_the_run(tmp_path: Path) ->
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=lambda: [
-            signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM)
-        ],
+        preexec_fn=default_stop_signals,
     )
     writer = _writer_of(proc, tmp_path / "logs")
     os.kill(writer, signal.SIGSTOP)

@@ -24,6 +24,7 @@ from hil.config import config_to_dict, load_config, parse_config
 from hil.control.approx import crone1
 from hil.daemon.inprocess_rig import run_sim
 from hil.mcapio import LogReader, is_complete, schema_for, validate
+from tests.child_signals import default_stop_signals
 from tests.test_loop import HB_STATES, PROTO, RecordingEmulator, decoded, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -321,14 +322,6 @@ def _cycles_logged(folder: Path) -> bool:
     return False
 
 
-def _default_stop_signals() -> None:
-    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
-    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_stops_with_mode_0_last_and_a_readable_log(tmp_path, sig):
     """SIGINT or SIGTERM to a real `hil sim` process: exit 0, a complete MCAP whose /can/tx
@@ -351,7 +344,7 @@ def test_a_signal_stops_with_mode_0_last_and_a_readable_log(tmp_path, sig):
         stderr=subprocess.PIPE,
         env=env,
         cwd=ROOT,
-        preexec_fn=_default_stop_signals,  # the test relies on SIGINT's default in the child
+        preexec_fn=default_stop_signals,  # the test relies on SIGINT's default in the child
     )
     try:
         # until the writer has flushed a chunk with loop cycles in it
