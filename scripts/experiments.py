@@ -23,6 +23,7 @@ import copy
 import io
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -1168,7 +1169,7 @@ def sections(S: dict, tables: dict[str, str], closing: str, figs: dict[str, str]
 
 `make experiments` ran {idx["experiments"]} experiments (plus {len(fit["grid"])} runs of the
 module fit) on {idx["jobs"]} worker processes in {idx["wall_s"] / 60:.1f} min of wall time
-{idx.get("note", "")},
+{idx.get("note") or "(no note)"},
 each one `hil sim CONFIG --json` on a config generated from a shipped one
 (`scripts/experiments.py`, the spec; the configs land in `logs/experiments/configs/`, the
 MCAPs in `logs/experiments/logs/`, both git-ignored). Statistics and figures are read back
@@ -1340,8 +1341,9 @@ def run_all(jobs: int, only: str | None, figures: bool) -> None:
             "dulf_bode": {"bode": bode_figures()},
         }
     parts = {} if not only else index.get("parts", {})  # a whole run, or the reruns of parts
-    if not only:
-        index.pop("note", None)  # a note on how an earlier run was made
+    if not only:  # a whole run: its machine's load replaces the note of an earlier one
+        load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+        index["note"] = f"(load average {load} at the end, {os.cpu_count()} cores)"
     parts[only or "all"] = {
         "experiments": len(exps),
         "jobs": jobs,
