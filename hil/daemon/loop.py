@@ -539,8 +539,7 @@ class ControlLoop:
         return lambda: max(0.0, until - now_ns() * 1e-9)
 
     def _heartbeat(self, now_ns: int) -> None:
-        if now_ns < self._next_hb_ns:
-            return
+        """DAEMON_HEARTBEAT, called once due (``now_ns >= _next_hb_ns``: the cycle checks)."""
         self._next_hb_ns = max(self._next_hb_ns + self._heartbeat_ns, now_ns)
         self.rig.heartbeat(str(self.state))
 
