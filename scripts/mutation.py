@@ -117,7 +117,8 @@ SURVIVED = {"survived"}
 UNCOVERED = {"no tests"}
 
 
-def _copy_tree(dest: Path) -> None:
+def copy_tree(dest: Path) -> None:
+    """The checkout at ``dest`` without its venv, git, caches and logs (also scripts/probes.py)."""
     if dest.exists():
         shutil.rmtree(dest)
 
@@ -241,7 +242,7 @@ def run_group(
             if t.startswith("tests/test_mutants_"):
                 shutil.copy2(ROOT / t, work / t)
     else:
-        _copy_tree(work)
+        copy_tree(work)
         (work / "setup.cfg").write_text(cfg)
     log_path = outdir / f"{group.name}.log"
     t0 = time.monotonic()

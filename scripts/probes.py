@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -29,9 +28,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from mutation import copy_tree  # scripts/ is on the path: one copy rule for both
+
 ROOT = Path(__file__).resolve().parent.parent
-EXCLUDE = {".venv", ".git", "mutants", ".mutation", "logs", "__pycache__", ".pytest_cache"}
-EXCLUDE |= {".ruff_cache", ".hypothesis", ".vcan-reports", "build", "dist"}
 
 
 @dataclass(frozen=True)
@@ -175,16 +174,6 @@ PROBES = (
 HOST_SUITE = ("tests", "--ignore=tests/vcan", "-x")
 
 
-def _copy(dest: Path) -> None:
-    if dest.exists():
-        shutil.rmtree(dest)
-
-    def ignore(folder: str, names: list[str]) -> set[str]:
-        return {n for n in names if n in EXCLUDE or n.endswith(".egg-info")}
-
-    shutil.copytree(ROOT, dest, ignore=ignore, symlinks=True)
-
-
 def apply(probe: Probe, tree: Path) -> None:
     """The probe's edits in ``tree``; ValueError naming the edit that no longer matches."""
     for rel, old, new in probe.edits:
@@ -216,7 +205,7 @@ def run_probe(probe: Probe, scratch: Path) -> tuple[str, str, float]:
     """(verdict, where, seconds): caught by its own tests, by the host suite, or not."""
     tree = scratch / probe.name
     t0 = time.monotonic()
-    _copy(tree)
+    copy_tree(tree)
     apply(probe, tree)
     if not _imports_copy(tree):
         raise RuntimeError(f"{probe.name}: the copy's packages are not the ones imported")
@@ -231,7 +220,7 @@ def run_probe(probe: Probe, scratch: Path) -> tuple[str, str, float]:
 def baseline(scratch: Path) -> int:
     """The unmutated copy passes every probe's own tests (so a failure above is the probe's)."""
     tree = scratch / "baseline"
-    _copy(tree)
+    copy_tree(tree)
     tests = sorted({t for p in PROBES for t in p.tests})
     rc = _pytest(tree, tuple(tests), scratch / "baseline.log")
     print(f"baseline ({len(tests)} files): {'pass' if rc == 0 else f'FAIL (pytest exit {rc})'}")
