@@ -10,14 +10,19 @@ its files back with the ``mcap`` reader.
 
 Schema and Channel records go into the data section outside chunks as soon as they are
 registered, so a chunk lost to a kill never takes the channel definitions with it.
+
+The summary's Chunk Index records are serialised as each chunk closes and kept in a spooled
+scratch file (:class:`ChunkIndexStore`): a writer that runs for days keeps its memory flat.
 """
 
 from __future__ import annotations
 
+import os
 import struct
+import tempfile
 import zlib
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from typing import IO
 
 from mcap.data_stream import RecordBuilder
@@ -47,6 +52,58 @@ _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel, entries 
 #: zstd level of the chunks: 1 wrote the `hil sim` record mix faster *and* smaller than
 #: zstandard's default 3 (bench/bench_writer.py: about 1.3x the writer's throughput, 8 % fewer bytes)
 ZSTD_LEVEL = 1
+
+
+#: serialised Chunk Index records held in memory before they move to a scratch file (about
+#: 1 700 chunks, 14 min at the default 0.5 s flush interval)
+CHUNK_INDEX_SPOOL_BYTES = 256 * 1024
+
+
+class ChunkIndexStore:
+    """The summary's Chunk Index records, serialised when each chunk closes.
+
+    As ``ChunkIndex`` objects they cost about 1.1 kB of memory a chunk, which grew the writer
+    process by 6.4 MB an hour in the soak; serialised they take about 150 bytes, and past
+    :data:`CHUNK_INDEX_SPOOL_BYTES` they go to an unnamed scratch file in ``spill_dir`` (the
+    log's folder: nothing is left behind if the process dies) until :meth:`blocks` reads them
+    back into the summary.
+    """
+
+    def __init__(self, spill_dir: str | None) -> None:
+        self._file = tempfile.SpooledTemporaryFile(  # noqa: SIM115 (closed by close())
+            max_size=CHUNK_INDEX_SPOOL_BYTES, dir=spill_dir
+        )
+        self.count = 0
+        self.nbytes = 0
+
+    def add(self, index: ChunkIndex) -> None:
+        data = _serialised([index])
+        self._file.write(data)
+        self.count += 1
+        self.nbytes += len(data)
+
+    def blocks(self, size: int = 1 << 20) -> Iterator[bytes]:
+        """The records in order, in blocks of at most ``size`` bytes."""
+        self._file.seek(0)
+        while block := self._file.read(size):
+            yield block
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _serialised(records: Iterable[object]) -> bytes:
+    """``records`` (mcap library record objects) as their bytes on disk."""
+    b = RecordBuilder()
+    for r in records:
+        r.write(b)  # type: ignore[attr-defined]
+    return b.end()
+
+
+def _spill_dir_of(stream: IO[bytes]) -> str | None:
+    """The folder of ``stream``'s file, if it is a named file (None: the system's temp)."""
+    name = getattr(stream, "name", None)
+    return os.path.dirname(os.path.abspath(name)) if isinstance(name, str) else None
 
 
 def _compressor(name: str, zstd_level: int = ZSTD_LEVEL):
@@ -81,7 +138,7 @@ class LeanWriter:
         self._pos = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes = ChunkIndexStore(_spill_dir_of(stream))
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = {}
         self._message_count = 0
@@ -101,10 +158,8 @@ class LeanWriter:
 
     def _record(self, rec: object) -> int:
         """Serialise one record with the mcap library; returns its offset."""
-        b = RecordBuilder()
-        rec.write(b)  # type: ignore[attr-defined]
         offset = self._pos
-        self._write(b.end())
+        self._write(_serialised([rec]))
         return offset
 
     def start(self, profile: str = "", library: str = "") -> None:
@@ -237,7 +292,7 @@ class LeanWriter:
         if self._start_time is None or self._chunk_start < self._start_time:
             self._start_time = self._chunk_start
         self._end_time = max(self._end_time, self._chunk_end)
-        self._chunk_indexes.append(
+        self._chunk_indexes.add(
             ChunkIndex(
                 chunk_length=chunk_length,
                 chunk_start_offset=chunk_offset,
@@ -268,41 +323,31 @@ class LeanWriter:
         self.finalize_chunk()
         self._record(DataEnd(data_section_crc=0))
         summary_start = self._pos
-        b = RecordBuilder()
         offsets: list[SummaryOffset] = []
+        crc = 0
 
-        def group(opcode: Opcode, records: list) -> None:
-            start = b.count
-            for r in records:
-                r.write(b)
-            if records:
-                offsets.append(SummaryOffset(opcode, summary_start + start, b.count - start))
+        def group(opcode: Opcode, blocks: Iterable[bytes]) -> None:
+            nonlocal crc
+            start = self._pos
+            for block in blocks:
+                crc = zlib.crc32(block, crc)
+                self._write(block)
+            if self._pos > start:
+                offsets.append(SummaryOffset(opcode, start, self._pos - start))
 
-        group(Opcode.SCHEMA, self._schemas)
-        group(Opcode.CHANNEL, self._channels)
-        stats = Statistics(
-            attachment_count=0,
-            channel_count=len(self._channels),
-            channel_message_counts=dict(self._counts),
-            chunk_count=len(self._chunk_indexes),
-            message_count=self._message_count,
-            message_end_time=self._end_time,
-            message_start_time=self._start_time or 0,
-            metadata_count=len(self._metadata_indexes),
-            schema_count=len(self._schemas),
-        )
-        group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
-        group(Opcode.METADATA_INDEX, self._metadata_indexes)
-        summary_offset_start = summary_start + b.count
-        for o in offsets:
-            o.write(b)
-        summary = b.end()
-        crc = zlib.crc32(summary)
+        group(Opcode.SCHEMA, [_serialised(self._schemas)])
+        group(Opcode.CHANNEL, [_serialised(self._channels)])
+        group(Opcode.STATISTICS, [_serialised([self._statistics()])])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes.blocks())
+        group(Opcode.METADATA_INDEX, [_serialised(self._metadata_indexes)])
+        self._chunk_indexes.close()
+        summary_offset_start = self._pos
+        tail = _serialised(offsets)
+        crc = zlib.crc32(tail, crc)
         crc = zlib.crc32(
             struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc
         )
-        self._write(summary)
+        self._write(tail)
         self._record(
             Footer(
                 summary_start=summary_start,
@@ -312,6 +357,19 @@ class LeanWriter:
         )
         self._write(MAGIC)
         self._stream.flush()
+
+    def _statistics(self) -> Statistics:
+        return Statistics(
+            attachment_count=0,
+            channel_count=len(self._channels),
+            channel_message_counts=dict(self._counts),
+            chunk_count=self._chunk_indexes.count,
+            message_count=self._message_count,
+            message_end_time=self._end_time,
+            message_start_time=self._start_time or 0,
+            metadata_count=len(self._metadata_indexes),
+            schema_count=len(self._schemas),
+        )
 
     def tell(self) -> int:
         return self._pos
