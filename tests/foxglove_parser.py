@@ -102,17 +102,17 @@ def parser_source() -> Path:
 def parse(channels: dict[str, dict]) -> dict[str, dict]:
     """Run the parser: ``{topic: {"name", "schema", "messages": [json text]}}`` ->
     ``{topic: {"datatypes": {type: [definitions]}, "decoded": [...]} | {"error": text}}``."""
+    return json.loads(run_node([str(RUNNER), str(parser_source())], json.dumps(channels)))
+
+
+def run_node(args: list[str], stdin: str = "") -> str:
+    """``node ARGS`` with ``stdin``; its stdout (AssertionError with its stderr on failure)."""
     node = shutil.which("node")
     if node is None:
         raise ParserUnavailable("node is not installed (scripts/install_host_packages.sh)")
     proc = subprocess.run(
-        [node, str(RUNNER), str(parser_source())],
-        input=json.dumps(channels),
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
+        [node, *args], input=stdin, capture_output=True, text=True, timeout=300, check=False
     )
     if proc.returncode != 0:
         raise AssertionError(f"node failed ({proc.returncode}): {proc.stderr[-2000:]}")
-    return json.loads(proc.stdout)
+    return proc.stdout

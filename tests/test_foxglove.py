@@ -9,6 +9,11 @@ message, decoded as Foxglove decodes it, must carry a number wherever a number i
 Every message also validates against its channel's schema with ``jsonschema`` (an independent
 validator) and declares no field its schema does not. The file's ``hil.log`` metadata states
 its schema version and one time base, and the frames' and events' timestamps follow it.
+
+The files themselves open in ``@mcap/core``, the MCAP reader Foxglove Studio reads them with
+(tests/mcap_js_reader.py: the packages pinned by a package-lock.json), indexed (summary CRC,
+chunk indexes) and as a stream (every chunk's CRC), with the same messages per topic as the
+``mcap`` Python library reads; a log cut short and put through ``hil log recover`` too.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from hil.mcapio import CAN_RX, CAN_TX, CONFIG, EVENTS, PLANT_STATE, LogReader, s
 from hil.mcapio.meta import LOG_RECORD, log_info
 from hil.schema import from_mapping
 from plant_emulator.models import make_plant
-from tests import foxglove_parser
+from tests import foxglove_parser, mcap_js_reader
 
 #: the parser's field type for each JSON Schema scalar type
 PRIMITIVES = {"number": "float64", "integer": "float64", "boolean": "bool", "string": "string"}
@@ -322,3 +327,76 @@ def test_an_omitted_none_comes_back_as_none_not_as_the_fields_default() -> None:
     cfg = from_mapping(ExperimentConfig, schemas.config_from_log(schemas.config_to_log(want)))
     assert cfg.controller.memory_length is None and cfg.operation.rig_heartbeat_timeout_s is None
     assert config_to_dict(cfg) == want
+
+
+@pytest.fixture(scope="module")
+def js_reader_ready() -> None:
+    try:
+        mcap_js_reader.installed()
+    except mcap_js_reader.ReaderUnavailable as exc:
+        pytest.skip(str(exc))
+
+
+def _topic_counts(path: Path) -> dict[str, int]:
+    """Messages per topic, read by the ``mcap`` Python library (not the project's reader)."""
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    with path.open("rb") as f:
+        for _, channel, _ in make_reader(f).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def _chunk_count(path: Path) -> int:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return len(summary.chunk_indexes)
+
+
+@pytest.mark.parametrize("kind", ["hil sim", "hil run", "hil emulate"])
+def test_every_log_opens_in_foxglove_s_mcap_reader(
+    js_reader_ready, logs: dict[str, Path], kind: str
+) -> None:
+    (got,) = mcap_js_reader.read([logs[kind]])
+    want = _topic_counts(logs[kind])
+    assert "error" not in got["indexed"], got["indexed"]
+    assert got["indexed"]["topics"] == want
+    assert got["indexed"]["statistics_messages"] == sum(want.values())
+    chunks = _chunk_count(logs[kind])
+    assert got["indexed"]["chunks"] == got["indexed"]["statistics_chunks"] == chunks
+    assert got["stream"] == {"topics": want, "done": True}
+
+
+def test_a_log_cut_short_and_recovered_opens_in_foxglove_s_mcap_reader(
+    js_reader_ready, logs: dict[str, Path], tmp_path: Path
+) -> None:
+    from hil.mcapio import reader
+
+    data = logs["hil sim"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 3 // 5])
+    out = tmp_path / "cut.recovered.mcap"
+    reader.recover(cut, out)
+    want = _topic_counts(out)
+    assert 0 < sum(want.values()) < sum(_topic_counts(logs["hil sim"]).values())
+    (got,) = mcap_js_reader.read([out])
+    assert "error" not in got["indexed"], got["indexed"]
+    assert got["indexed"]["topics"] == want
+    assert got["stream"] == {"topics": want, "done": True}
+
+
+def test_foxglove_s_reader_checks_the_summary_crc(
+    js_reader_ready, logs: dict[str, Path], tmp_path: Path
+) -> None:
+    """The check above means something only if the reader checks: a wrong CRC in the footer
+    (the 4 bytes before the closing magic) is refused."""
+    data = bytearray(logs["hil sim"].read_bytes())
+    data[-9] ^= 0xFF
+    bad = tmp_path / "bad_crc.mcap"
+    bad.write_bytes(bytes(data))
+    (got,) = mcap_js_reader.read([bad])
+    assert "summary CRC" in got["indexed"].get("error", ""), got["indexed"]

@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 
 from hil.mcapio import mcapwriter
 from hil.mcapio.mcapwriter import LeanWriter
+from tests import mcap_js_reader
 
 CHANNELS = 6
 
@@ -89,3 +90,28 @@ def test_the_summary_indexes_every_chunk_and_its_crc_checks(
     assert (opcode, length) == (0x02, 20)
     assert zlib.crc32(data[summary_start : len(data) - 8 - 4]) == crc
     assert offset_start > summary_start
+
+
+def test_a_spilled_index_opens_in_foxglove_s_mcap_reader(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """@mcap/core (tests/mcap_js_reader.py) checks the summary CRC and reads through the
+    chunk indexes: a file whose index went through the scratch file opens whole."""
+    monkeypatch.setattr(mcapwriter, "CHUNK_INDEX_SPOOL_BYTES", 4096)
+    path = tmp_path / "c.mcap"
+    w, cids = _writer(path)
+    for k in range(300):
+        _one_chunk(w, cids, k)
+    w.finish()
+    try:
+        (got,) = mcap_js_reader.read([path])
+    except mcap_js_reader.ReaderUnavailable as exc:
+        pytest.skip(str(exc))
+    want = {f"/t{i}": 300 for i in range(CHANNELS)}
+    assert got["indexed"] == {
+        "topics": want,
+        "chunks": 300,
+        "statistics_messages": 300 * CHANNELS,
+        "statistics_chunks": 300,
+    }
+    assert got["stream"] == {"topics": want, "done": True}
