@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 from hil.commands.ctl import CtlClient
-from hil.config import config_to_dict, load_config
 from hil.mcapio import LogReader
+from tests.stall_tolerant import stall_tolerant, write_config
 from tests.test_supervisor import STABLE
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,20 +28,13 @@ PERIOD = 0.005
 
 
 def _config(tmp_path: Path) -> Path:
-    import yaml
-
-    d = config_to_dict(load_config(STABLE))
-    # 200 Hz and a generous miss limit: a loaded CI machine must not FAULT on overruns here
-    d["timing"].update(period_s=PERIOD, encoder_timeout_s=0.004, max_missed_cycles=1000)
+    d = stall_tolerant(STABLE)  # a loaded CI machine must not FAULT on its stalls here
+    # 200 Hz
+    d["timing"].update(period_s=PERIOD, encoder_timeout_s=0.004)
     d["operation"].update(stop_ramp_rad_s2=RAMP, stop_hold_s=0.02)
-    # nor may the rig's own watchdogs trip on a stall of a loaded machine (they read the wall
-    # clock in a wall-clock sim): a trip is an EMCY, a FAULT (tests/test_supervisor_states.py)
-    d["rig"].update(watchdog_s=5.0, sync_timeout_s=5.0)
     d["limits"].update(speed_max_rad_s=200.0)
     d["setpoint"]["steps"] = [[0.0, 40.0]]
-    path = tmp_path / "op.yaml"
-    path.write_text(yaml.safe_dump(d))
-    return path
+    return write_config(d, tmp_path / "op.yaml")
 
 
 def _wait(what: str, cond, timeout_s: float = 60.0):

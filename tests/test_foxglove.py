@@ -38,6 +38,7 @@ from hil.mcapio.meta import LOG_RECORD, log_info
 from hil.schema import from_mapping
 from plant_emulator.models import make_plant
 from tests import foxglove_parser, mcap_js_reader
+from tests.stall_tolerant import stall_tolerant, write_config
 
 #: the parser's field type for each JSON Schema scalar type
 PRIMITIVES = {"number": "float64", "integer": "float64", "boolean": "bool", "string": "string"}
@@ -300,8 +301,9 @@ def test_a_wall_clock_sim_is_wall_clock_throughout(tmp_path: Path, monkeypatch) 
     """`hil sim --wall-clock`: every log time, frame and event timestamp is the epoch clock,
     within the run (the plant state and revision 0 too, not simulated time from 0)."""
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    config = write_config(stall_tolerant(), tmp_path / "wall.yaml")  # a loaded machine's stalls
     t0 = time.time_ns()
-    argv = ["sim", "--wall-clock", "--duration", "0.3", "--json", "-q"]
+    argv = ["sim", str(config), "--wall-clock", "--duration", "0.3", "--json", "-q"]
     summary = json.loads(_quiet_main([*argv, "--log-dir", str(tmp_path / "logs")]))
     t1 = time.time_ns()
     reader = LogReader(summary["log"])

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.config import LiveConfig, LoggingConfig, config_to_dict, load_config
+from hil.config import LiveConfig, LoggingConfig, load_config
 from hil.mcapio import schemas
 from hil.mcapio.live import (
     DECIMATED,
@@ -42,6 +42,7 @@ from hil.mcapio.live import (
 )
 from hil.mcapio.topics import CAN_RX, CAN_TX, CONFIG, CYCLE, EVENTS, PLANT_STATE, STATS, TOPICS
 from hil.schema import ConfigError
+from tests.stall_tolerant import stall_tolerant, write_config
 
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
@@ -61,16 +62,9 @@ def free_port() -> int:
 
 
 def _config(tmp_path: Path) -> Path:
-    import yaml
-
-    d = config_to_dict(load_config(STABLE))
-    # a loaded CI machine must not FAULT on overruns or trip the rig's wall-clock watchdogs
-    d["timing"].update(max_missed_cycles=1000)
-    d["rig"].update(watchdog_s=5.0, sync_timeout_s=5.0)
+    d = stall_tolerant(STABLE)  # a loaded CI machine must not FAULT on its stalls here
     d["logging"]["live"] = {"rate_hz": RATE_HZ}
-    path = tmp_path / "live.yaml"
-    path.write_text(yaml.safe_dump(d))
-    return path
+    return write_config(d, tmp_path / "live.yaml")
 
 
 # --- the protocol, client side ---------------------------------------------------------
