@@ -104,12 +104,17 @@ def _raise(exc):
     return hook
 
 
+def _with_fault_bits(msg):
+    """``msg`` (an ENCODER) reporting a tripped watchdog and a latched fault."""
+    data = bytearray(msg.data)
+    data[7] |= 0b110
+    return can.Message(arbitration_id=ENCODER_ID, is_extended_id=False, data=bytes(data))
+
+
 def _fault_bits_at(msg):
     """ENCODER(AT) reports a tripped watchdog and a latched fault (a rig fault while running)."""
     if msg.arbitration_id == ENCODER_ID and msg.data[6] == AT:
-        data = bytearray(msg.data)
-        data[7] |= 0b110
-        return can.Message(arbitration_id=ENCODER_ID, is_extended_id=False, data=bytes(data))
+        return _with_fault_bits(msg)
     return msg
 
 
@@ -314,17 +319,28 @@ def test_hil_run_sends_mode_0_last_at_the_end_and_on_keyboard_interrupt():
 
 
 class _FaultBus(LosingBus):
-    """ENCODER(AT) arrives with the fault bits set (a rig fault while running)."""
+    """The first ENCODER after the AT-th SYNC arrives with the fault bits set (a rig fault
+    while running). Not "the ENCODER of seq AT": a loaded machine may skip that deadline,
+    and seq AT never goes out."""
+
+    faulted_seq: int | None = None  #: the seq byte of the ENCODER that carried them
 
     def recv(self, timeout):
         msg = self.bus.recv(timeout)
-        return None if msg is None else _fault_bits_at(msg)
+        if msg is None or msg.arbitration_id != ENCODER_ID or self.faulted_seq is not None:
+            return msg
+        if self.syncs <= AT:
+            return msg
+        self.faulted_seq = msg.data[6]
+        return _with_fault_bits(msg)
 
 
 def test_hil_run_sends_mode_0_last_on_a_fault():
     run = _hil_run(_rt_cfg(duration_s=30.0), bus_cls=_FaultBus)
     assert run.result.state == "fault" and "watchdog_tripped" in run.result.reason
-    assert run.result.last_seq == AT  # the ENCODER of seq AT (low byte; < 256 cycles)
+    assert run.bus.faulted_seq is not None
+    # the loop stopped in that ENCODER's cycle (the frame carries the seq's low byte)
+    assert run.result.last_seq & 0xFF == run.bus.faulted_seq
     assert_stopped_safely(run.emulator, "fault")
 
 
