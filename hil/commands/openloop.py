@@ -176,7 +176,7 @@ def run_bus_table(
     from hil.daemon.busload import checked_bus_load, checked_requested_bitrate
     from hil.daemon.loop import ControlLoop
     from hil.daemon.rig_lock import RigLock, rig_lock_key_of_bus
-    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
+    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime_logged
 
     if not getattr(args, "arm", False):
         raise ConfigError("--arm", False, "an excitation on a real rig needs the operator's --arm")
@@ -216,8 +216,8 @@ def run_bus_table(
             profile = customise(loop, table)
             if hook is not None:
                 hook(loop)
-            for what in [] if lockstep else apply_realtime(cfg.timing.realtime).warnings:
-                loop.event("warning", f"realtime: {what}")
+            if not lockstep:
+                apply_realtime_logged(cfg.timing.realtime, loop.event)
             result = loop.run()
             _ended_by_table(result, profile)
     finally:

@@ -170,7 +170,7 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
     from hil.daemon.loop import ControlLoop
     from hil.daemon.operator import OperatorDesk
     from hil.daemon.sdnotify import Notifier
-    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime
+    from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime_logged
     from hil.mcapio import CONFIG, config_record
 
     sink.put(
@@ -208,11 +208,7 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
         if boot_warning:
             loop.event("warning", boot_warning)
         if not args.lockstep:
-            rep = apply_realtime(cfg.timing.realtime)
-            for what in rep.applied:
-                loop.event("info", f"realtime: {what}")
-            for what in rep.warnings:
-                loop.event("warning", f"realtime: {what}")
+            apply_realtime_logged(cfg.timing.realtime, loop.event)
         loop.event("info", f"bus: {raw_bus.channel_info}")
         if bitrate.warning:
             loop.event("warning", f"bus: {bitrate.warning}")

@@ -32,7 +32,7 @@ from hil.daemon.loop import ControlLoop
 from hil.daemon.operator import OperatorDesk
 from hil.daemon.result import LoopResult
 from hil.daemon.rig import MODE_NAMES
-from hil.daemon.timing import MonotonicClock, SimulatedClock
+from hil.daemon.timing import MonotonicClock, SimulatedClock, apply_realtime_logged
 from hil.mcapio.sink import NullSink, Sink
 from hil.mcapio.topics import PLANT_STATE
 from hil.schema import ConfigError
@@ -198,6 +198,8 @@ def run_sim(
             notifier=notifier,
         )
         add[0] = loop.add_record
+        if wall_clock:  # a practice daemon is scheduled as `hil run` is (the writer is not)
+            apply_realtime_logged(cfg.timing.realtime, loop.event)
         with serve(loop) if serve is not None else contextlib.nullcontext():
             result = loop.run()
     finally:

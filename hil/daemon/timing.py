@@ -23,6 +23,7 @@ import os
 import sys
 import time
 from array import array
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -159,6 +160,18 @@ def apply_realtime(rt) -> RealtimeReport:
                 f"SCHED_FIFO priority {rt.sched_fifo_priority} failed: {exc} "
                 "(needs CAP_SYS_NICE or an rtprio limit)"
             )
+    return rep
+
+
+def apply_realtime_logged(rt, event: Callable[[str, str], object]) -> RealtimeReport:
+    """:func:`apply_realtime`, each knob applied an ``info`` event and each failure a
+    ``warning`` (``event(level, message)``: a loop's :meth:`event`), so the log says how the
+    run was scheduled (`hil run`, `hil identify`'s open loop, `hil sim --wall-clock`)."""
+    rep = apply_realtime(rt)
+    for what in rep.applied:
+        event("info", f"realtime: {what}")
+    for what in rep.warnings:
+        event("warning", f"realtime: {what}")
     return rep
 
 
