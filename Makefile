@@ -65,7 +65,7 @@ SOAK_S ?= 3600
 SOAK_CONFIG ?= scripts/soak.yaml
 SOAK_JSON ?=
 soak: $(STAMP)
-	nice -n 10 $(PY) scripts/soak.py --seconds $(SOAK_S) --config $(SOAK_CONFIG) $(SOAK_JSON)
+	$(PY) scripts/soak.py --seconds $(SOAK_S) --config $(SOAK_CONFIG) $(SOAK_JSON)
 	HYPOTHESIS_PROFILE=long nice -n 10 $(PY) -m pytest -q -p no:cacheprovider --timeout 14400 \
 		tests/test_fuzz_config.py tests/test_fuzz_frames.py tests/test_fuzz_mcap.py \
 		tests/test_fuzz_mcap_commands.py tests/test_ctl_fuzz.py

@@ -9,6 +9,12 @@
 # (0.5 s at 1 ms), the rig's command and SYNC watchdogs 0.5 s, one SYNC's catch-up 1 s,
 # the rig's HEARTBEAT (every 0.1 s) missed for 1 s.
 # Overruns and skipped deadlines are still counted and reported per 5-minute window.
+#
+# The loop runs at SCHED_FIFO priority 20 (`hil sim --wall-clock` applies timing.realtime as
+# `hil run` does), as a rig PC's daemon would (docs/rig-pc.md): on a shared machine the soak
+# then measures the code, not the other jobs' share of the cores. Without root or an rtprio
+# limit it is a warning event and the loop runs at normal priority. The log writer keeps
+# normal scheduling.
 schema_version: 1
 name: soak
 description: soak of the wall-clock daemon (ma_hori_stable, stall-tolerant timing limits)
@@ -22,6 +28,8 @@ timing:
   plant_clock: lockstep
   computation_delay_s: 0.0002
   max_missed_cycles: 500
+  realtime:
+    sched_fifo_priority: 20
 controller:
   type: pidk
   kp: 0.5
