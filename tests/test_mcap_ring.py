@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from hil.mcapio.ring import HEADER_BYTES, Ring, create_memfd
+from hil.mcapio.ring import _W_RCOUNT, _W_RPOS, HEADER_BYTES, Ring, create_memfd
 
 
 def rings(capacity: int, max_records: int) -> tuple[Ring, Ring]:
@@ -108,3 +108,47 @@ def test_producers_in_several_threads_never_tear_records() -> None:
     assert len(got) == 8000
     for k in range(4):
         assert [item[2]["i"] for item in got if item[2]["thread"] == k] == list(range(2000))
+
+
+def _publish_counters(fd: int, capacity: int, n: int) -> None:
+    """A consumer process publishing ever larger read counters ``n`` times, as it does after
+    each batch of frames it takes."""
+    ring = Ring(fd, capacity, 1 << 20)
+    for i in range(1, n + 1):
+        ring._consumed(i * 64, i)
+    os._exit(0)
+
+
+def test_the_other_side_never_sees_a_counter_half_written() -> None:
+    """The soak's ten lost cycles: ``struct.pack_into`` zero-fills its bytes before writing
+    them, so a writer preempted between the two showed the loop read_pos = read_count = 0
+    for 10 ms, and the loop took the ring for full. Here a consumer process publishes its
+    counters in a tight loop on the other core while this process reads them as the
+    producer does: every read of each counter must be a value the consumer wrote, so never
+    below the one read before it. With pack_into 1 466 to 2 947 of about 950 000 reads went
+    back (three runs)."""
+    capacity = 1 << 16
+    fd = create_memfd(capacity)
+    try:
+        reader = Ring(fd, capacity, 1 << 20)
+        n = 3_000_000
+        pid = os.fork()
+        if pid == 0:  # pragma: no cover - the child
+            _publish_counters(fd, capacity, n)
+    finally:
+        os.close(fd)
+    words = reader._words
+    bad = reads = last_rpos = last_rcount = status = 0
+    while True:
+        rpos, rcount = words[_W_RPOS], words[_W_RCOUNT]
+        done, status = os.waitpid(pid, os.WNOHANG)
+        reads += 1
+        # each word whole: a value the consumer wrote, so never below the last one read
+        if rpos < last_rpos or rcount < last_rcount:
+            bad += 1
+        last_rpos, last_rcount = rpos, rcount
+        if done:
+            break
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert words[_W_RCOUNT] == n and words[_W_RPOS] == n * 64
+    assert reads > 0 and bad == 0, f"{bad} of {reads} reads saw a half-written counter"

@@ -35,14 +35,17 @@ from collections.abc import Callable
 from hil.mcapio.handoff import decode_batch
 
 HEADER_BYTES = 128
-_U64 = struct.Struct("<Q")
 _FRAME = struct.Struct("<II")
-_PRODUCER = struct.Struct("<QQQ")  # write_pos, write_count, dropped
-_CONSUMER = struct.Struct("<QQ")  # read_pos, read_count
-_OFF_DROPPED = 16
-_OFF_CONSUMER = 64
-_OFF_DURABLE = 80  # records the consumer has handed to the kernel (written at each flush)
-_OFF_PARTS = 88  # log files the consumer has opened (rotation), so a killed one's are known
+# The header's counters, as indexes of 8-byte words (native order: both sides are on one
+# machine). Each is read and written as one aligned word through a memoryview cast, never
+# with struct.pack_into, which zero-fills its bytes before it writes them: a side preempted
+# between the two showed the other zeros for as long as it was off the core (measured in the
+# soak: the loop read read_pos = read_count = 0 for 10 ms, saw a full ring and dropped ten
+# cycles' records).
+_W_WPOS, _W_WCOUNT, _W_DROPPED = 0, 1, 2  # producer: write_pos, write_count, dropped
+_W_RPOS, _W_RCOUNT = 8, 9  # consumer, on its own cache line at 64: read_pos, read_count
+_W_DURABLE = 10  # records the consumer has handed to the kernel (written at each flush)
+_W_PARTS = 11  # log files the consumer has opened (rotation), so a killed one's are known
 _PROTOCOL = 5
 _dumps = pickle.dumps
 
@@ -71,6 +74,7 @@ class Ring:
         self._map = mmap.mmap(fd, HEADER_BYTES + capacity)
         self._buf = memoryview(self._map)
         self._data = self._buf[HEADER_BYTES:]
+        self._words = self._buf[:HEADER_BYTES].cast("Q")
         # producer-local copies (the producer is the only writer of these)
         self._wpos = 0
         self._wcount = 0
@@ -122,8 +126,8 @@ class Ring:
     def _push_locked(self, payload: bytes, n_items: int, count_drop: bool) -> bool:
         n = len(payload)
         size = n + 8
-        buf = self._buf
-        rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
+        words = self._words
+        rpos, rcount = words[_W_RPOS], words[_W_RCOUNT]
         wpos = self._wpos
         if wpos + size - rpos > self.capacity or self._wcount + n_items - rcount > self.max_records:
             if count_drop:
@@ -143,7 +147,8 @@ class Ring:
             data[: size - first] = frame[first:]
         self._wpos = wpos + size
         self._wcount += n_items
-        _PRODUCER.pack_into(buf, 0, self._wpos, self._wcount, self._dropped)
+        words[_W_WCOUNT] = self._wcount
+        words[_W_WPOS] = self._wpos  # last: the frame is whole before the consumer sees it
         return True
 
     def count_drops(self, n: int = 1) -> None:
@@ -153,7 +158,7 @@ class Ring:
 
     def _count_drop_locked(self, n: int) -> None:
         self._dropped += n
-        _U64.pack_into(self._buf, _OFF_DROPPED, self._dropped)
+        self._words[_W_DROPPED] = self._dropped
 
     def refuse(self) -> None:
         """Refuse (and count as dropped) every later put: the consumer is gone."""
@@ -161,35 +166,35 @@ class Ring:
 
     @property
     def dropped(self) -> int:
-        return _U64.unpack_from(self._buf, _OFF_DROPPED)[0]
+        return self._words[_W_DROPPED]
 
     @property
     def written(self) -> int:
         """Records the producer has queued (accepted puts)."""
-        return _PRODUCER.unpack_from(self._buf, 0)[1]
+        return self._words[_W_WCOUNT]
 
     @property
     def durable(self) -> int:
         """Records the consumer has written through to the kernel (see :meth:`set_durable`)."""
-        return _U64.unpack_from(self._buf, _OFF_DURABLE)[0]
+        return self._words[_W_DURABLE]
 
     def set_durable(self, n: int) -> None:
         """Consumer: the first ``n`` records taken are in the file (called after a flush)."""
-        _U64.pack_into(self._buf, _OFF_DURABLE, n)
+        self._words[_W_DURABLE] = n
 
     @property
     def parts(self) -> int:
         """Log files the consumer has opened so far (1 without rotation; 0 before the first)."""
-        return _U64.unpack_from(self._buf, _OFF_PARTS)[0]
+        return self._words[_W_PARTS]
 
     def set_parts(self, n: int) -> None:
         """Consumer: ``n`` log files opened (published before writing into the n-th)."""
-        _U64.pack_into(self._buf, _OFF_PARTS, n)
+        self._words[_W_PARTS] = n
 
     def depth(self) -> int:
         """Records queued and not yet taken by the consumer."""
-        wcount = _PRODUCER.unpack_from(self._buf, 0)[1]
-        return wcount - _CONSUMER.unpack_from(self._buf, _OFF_CONSUMER)[1]
+        words = self._words
+        return words[_W_WCOUNT] - words[_W_RCOUNT]
 
     # --- consumer ----------------------------------------------------------------------
     def drain(self, handle: Callable[[object], None], limit: int = 4096) -> int:
@@ -204,11 +209,11 @@ class Ring:
     def drain_frames(self, handle_frame: Callable[[list], None], limit: int = 4096) -> int:
         """Hand queued frames (lists of items) to ``handle_frame`` in order until at least
         ``limit`` items were handled (a frame is never split); the number of items."""
-        buf = self._buf
+        words = self._words
         data = self._data
         cap = self.capacity
-        wpos = _PRODUCER.unpack_from(buf, 0)[0]
-        rpos, rcount = _CONSUMER.unpack_from(buf, _OFF_CONSUMER)
+        wpos = words[_W_WPOS]
+        rpos, rcount = words[_W_RPOS], words[_W_RCOUNT]
         done = frames = 0
         while rpos < wpos and done < limit:
             start = rpos % cap
@@ -231,10 +236,16 @@ class Ring:
             done += len(items)
             frames += 1
             if not frames & 63:  # free the space in batches, not per frame
-                _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
+                self._consumed(rpos, rcount)
             handle_frame(items)
-        _CONSUMER.pack_into(buf, _OFF_CONSUMER, rpos, rcount)
+        self._consumed(rpos, rcount)
         return done
+
+    def _consumed(self, rpos: int, rcount: int) -> None:
+        """Consumer: publish what it has taken (each word whole: see the layout above)."""
+        words = self._words
+        words[_W_RCOUNT] = rcount
+        words[_W_RPOS] = rpos
 
     @staticmethod
     def _read(data: memoryview, start: int, n: int, cap: int) -> bytes:
@@ -244,6 +255,7 @@ class Ring:
         return bytes(data[start:cap]) + bytes(data[: end - cap])
 
     def close(self) -> None:
+        self._words.release()
         self._data.release()
         self._buf.release()
         self._map.close()
