@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from hil.mcapio.reader import LogReader
+from tests.stall_tolerant import stall_tolerant, write_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "ma_hori_stable.yaml"
@@ -31,8 +32,8 @@ def _hil(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return r
 
 
-def _sim(tmp: Path, *extra: str) -> tuple[Path, dict]:
-    r = _hil("sim", str(CONFIG), "--log-dir", str(tmp), "--json", *extra)
+def _sim(tmp: Path, *extra: str, config: Path = CONFIG) -> tuple[Path, dict]:
+    r = _hil("sim", str(config), "--log-dir", str(tmp), "--json", *extra)
     s = json.loads(r.stdout)
     return Path(s["log"]), s
 
@@ -44,7 +45,10 @@ def lockstep(tmp_path_factory) -> tuple[Path, dict]:
 
 @pytest.fixture(scope="module")
 def wall(tmp_path_factory) -> tuple[Path, dict]:
-    return _sim(tmp_path_factory.mktemp("wall"), "--duration", "1.0", "--wall-clock")
+    tmp = tmp_path_factory.mktemp("wall")
+    # the shipped limits FAULT a wall-clock run on a loaded machine (exit 1, seen at load 10)
+    config = write_config(stall_tolerant(CONFIG), tmp / "wall.yaml")
+    return _sim(tmp, "--duration", "1.0", "--wall-clock", config=config)
 
 
 # --- metrics: the report's --json against hil sim's --json, two real processes ---------------
