@@ -13,6 +13,7 @@ ships inside the wheel.
 
 from __future__ import annotations
 
+import functools
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import replace
@@ -86,6 +87,13 @@ class Protocol:
                     f"{dbc_path}: {name}.seq is not {SEQ_MODULUS.bit_length() - 1} bits"
                 )
 
+    @classmethod
+    def shared(cls, node_id: int = 1, id_base: int = DEFAULT_ID_BASE) -> Protocol:
+        """The shipped DBC's protocol for this address, built once per process: nothing
+        changes a Protocol once built, and building one compiles every codec (~7 ms, which
+        a sweep would pay twice per point)."""
+        return _shared(node_id, id_base)
+
     def _readdressed(self, m: MessageLayout, file_base: int, file_node: int) -> int:
         """``m``'s id for this node and base (the file says which it was written for)."""
         offset = m.frame_id - file_base - (file_node if m.node_addressed else 0)
@@ -150,6 +158,11 @@ class Protocol:
     def dbc_string(self) -> str:
         """The DBC for this node id and id base (``hil dbc`` writes it)."""
         return self.db.as_dbc_string()
+
+
+@functools.lru_cache(maxsize=32, typed=True)  # typed: True is refused, not taken as 1
+def _shared(node_id: int, id_base: int) -> Protocol:
+    return Protocol(node_id, id_base)
 
 
 class FrameDecoder:

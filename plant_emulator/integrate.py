@@ -62,6 +62,35 @@ CUSTOM_MAX = 64
 #: (new region index) = transition(old region, guard index, z); may modify z in place
 Transition = Callable[[int, int, np.ndarray], int]
 
+#: what :meth:`PiecewiseAffineFlow._build` precomputes (read-only once built)
+_TABLE_ATTRS = (
+    "_phi_raw",
+    "_phi",
+    "_block",
+    "_ng",
+    "_taylor",
+    "_terms",
+    "_order",
+    "_gpoly",
+    "_next",
+    "_switch",
+    "_merged",
+    "_qslice",
+)
+#: the tables of the last few flows built, by :func:`_tables_key`; with each, the custom
+#: blocks computed so far (``_shared_custom``: a flow still takes one only after its own
+#: CUSTOM_AFTER_USES uses, so which steps use a block, and so every bit, is as before)
+_TABLES: dict[tuple, dict] = {}
+_TABLES_MAX = 8
+
+
+def _tables_key(regions, s: float, k_max: int, next_region) -> tuple:
+    """Equal iff the tables would be: every region's matrices bit for bit, the grid, the
+    known switches."""
+    mats = tuple((a.dtype.str, a.shape, a.tobytes()) for r in regions for a in (r.m, r.guards))
+    nxt = None if next_region is None else tuple(tuple(row) for row in next_region)
+    return mats, s, k_max, nxt
+
 
 @dataclass(frozen=True)
 class Region:
@@ -155,6 +184,24 @@ class PiecewiseAffineFlow:
         # plant-time differences, far below anything the physics can tell apart
         self._key_scale = 1e9 / self.s
         self._custom: dict[int, list[np.ndarray]] = {}
+        key = _tables_key(self.regions, self.s, self.k_max, next_region)
+        tables = _TABLES.get(key)
+        if tables is None:
+            self._build(next_region)
+            tables = {name: getattr(self, name) for name in _TABLE_ATTRS}
+            tables["_shared_custom"] = {}
+            if len(_TABLES) >= _TABLES_MAX:
+                del _TABLES[next(iter(_TABLES))]  # the oldest
+            _TABLES[key] = tables
+        self.__dict__.update(tables)
+        # where the Taylor and switch products write (strided: their slices are matrices);
+        # each flow its own, so two flows in one process never share a scratch vector
+        self._taylor_out = [strided_vector(t.shape[0]) for t in self._taylor]
+        self._merged_out = [strided_vector(m[0].shape[0] if m else 0) for m in self._merged]
+
+    def _build(self, next_region: Sequence[Sequence[int | None]] | None) -> None:
+        """The precomputed matrices (:data:`_TABLE_ATTRS`): 20-30 ms for the three-inertia
+        rig, which a sweep would otherwise pay for every point of the same rig."""
         s = self.s
         n = self.n
         # every matrix is computed with fixed-order products (plant_emulator.fixed_order)
@@ -191,8 +238,6 @@ class PiecewiseAffineFlow:
             gpoly = [np.array([gt[i] for gt in g_terms]) for i in range(g.shape[0])]
             gts.append(np.vstack(gpoly) if gpoly else np.zeros((0, n)))
             self._taylor.append(fixed(np.vstack([gts[-1], *terms])))
-        # where the Taylor and switch products write (strided: their slices are matrices)
-        self._taylor_out = [strided_vector(t.shape[0]) for t in self._taylor]
         # guard polynomials on grid interval k of a block, from the block's start state
         self._gpoly: list[list[np.ndarray]] = []
         for r in range(len(self.regions)):
@@ -208,7 +253,6 @@ class PiecewiseAffineFlow:
         # per region and grid interval: one product gives the guard polynomials and, for
         # every known switch, its polynomial to the next grid point
         self._merged: list[list[np.ndarray]] = []
-        self._merged_out: list[np.ndarray] = []
         self._qslice: list[list[tuple[int, int, int] | None]] = []
         for r in range(len(self.regions)):
             rows0 = self._ng[r] * (self._order[r] + 1)
@@ -225,7 +269,6 @@ class PiecewiseAffineFlow:
             self._qslice.append(slices)
             if not self._ng[r]:  # nothing leaves this region: no switch to take
                 self._merged.append([])
-                self._merged_out.append(strided_vector(0))
                 continue
             self._merged.append(
                 [
@@ -242,7 +285,6 @@ class PiecewiseAffineFlow:
                     for k in range(self.k_max)
                 ]
             )
-            self._merged_out.append(strided_vector(self._merged[r][0].shape[0]))
 
     def _custom_block(self, t_s: float) -> list[np.ndarray]:
         """Per region: [Phi(t); G at every grid point k s < t; G at t] for one step length t,
@@ -341,7 +383,13 @@ class PiecewiseAffineFlow:
                 seen = self._seen.get(key, 0) + 1
                 self._seen[key] = seen
                 if seen >= CUSTOM_AFTER_USES and len(custom) < CUSTOM_MAX:
-                    custom[key] = self._custom_block(key / scale)
+                    shared = self._shared_custom
+                    blk = shared.get(key)  # the same bits as computed here
+                    if blk is None:
+                        blk = self._custom_block(key / scale)
+                        if len(shared) < CUSTOM_MAX:
+                            shared[key] = blk
+                    custom[key] = blk
             k = int(remaining / s + 1e-9)
             if k > k_max:
                 k = k_max

@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--ctl-socket", args.ctl_socket, "needs --wall-clock in hil sim")
     duration = daemon_duration(args, cfg, sock)
     check_sim_config(cfg)
-    checked_bus_load(cfg, Protocol(cfg.bus.node_id, cfg.bus.id_base))
+    checked_bus_load(cfg, Protocol.shared(cfg.bus.node_id, cfg.bus.id_base))
     if args.live and not args.wall_clock:
         raise ConfigError(
             "--live",

@@ -163,7 +163,7 @@ def run_sim(
     clock = (
         MonotonicClock(round(cfg.timing.realtime.spin_us * 1e3)) if wall_clock else SimulatedClock()
     )
-    proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
+    proto = Protocol.shared(cfg.bus.node_id, cfg.bus.id_base)
     true_speed = array("d")
     keep_traces = serve is None  # a served run may last days: no per-cycle arrays
     #: where a plant state goes: the loop's cycle batch once the loop exists (one hand-off

@@ -64,7 +64,7 @@ def point_config(base: dict, overrides: dict, duration_s: float | None, index: i
         data["duration_s"] = duration_s
     cfg = parse_config(data, f"sweep point {index}")
     check_sim_config(cfg)
-    checked_bus_load(cfg, Protocol(cfg.bus.node_id, cfg.bus.id_base))
+    checked_bus_load(cfg, Protocol.shared(cfg.bus.node_id, cfg.bus.id_base))
     return cfg
 
 
