@@ -119,7 +119,12 @@ class EmulatorSettings:
 
 
 class Emulator:
-    """Plays one rig node. Feed it received frames and call :meth:`poll` between them."""
+    """Plays one rig node. Feed it received frames and call :meth:`poll` between them.
+
+    ``on_state(record)`` gets the /plant/state record of every SYNC answered; a caller that
+    keeps only the true motor speed (a sweep: no log) passes ``on_speed(rad_s)`` instead,
+    and no record is built.
+    """
 
     def __init__(
         self,
@@ -128,12 +133,14 @@ class Emulator:
         *,
         boot_counter: int = 0,
         on_state: Callable[[dict], object] | None = None,
+        on_speed: Callable[[float], object] | None = None,
         clock: Callable[[], float] = time.monotonic,
         protocol: Protocol | None = None,
     ):
         self.settings = settings
         self.plant = plant
         self.on_state = on_state
+        self.on_speed = on_speed
         self.clock = clock
         self.proto = protocol or Protocol(settings.node_id, settings.id_base)
         self.boot_counter = boot_counter % self.proto.modulus(HEARTBEAT, "boot_counter")
@@ -333,6 +340,8 @@ class Emulator:
         )
         if self.on_state is not None:
             self.on_state(self._state_record(seq, count, enabled, saturated))
+        elif self.on_speed is not None:
+            self.on_speed(self.plant.motor_speed_rad_s)  # the record's motor_speed_rad_s
         return frame
 
     def _state_record(self, seq: int, count: int, enabled: bool, saturated: bool) -> dict:

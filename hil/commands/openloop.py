@@ -35,6 +35,7 @@ class TeeSink:
         self._cycle = CYCLE
         self.rows: dict[str, list] = {k: [] for k in KEPT}
         self.logs_frames = getattr(sink, "logs_frames", True)
+        self.logs_records = True  # it keeps some, even of a sink that discards them
 
     def __getattr__(self, name):
         return getattr(self._sink, name)

@@ -73,6 +73,7 @@ class InProcessRig:
         *,
         settings: EmulatorSettings | None = None,
         on_state: Callable[[dict], object] | None = None,
+        on_speed: Callable[[float], object] | None = None,
         tamper: Callable[[can.Message], can.Message | None] | None = None,
         seed: int = 0,
         protocol: Protocol | None = None,
@@ -85,7 +86,12 @@ class InProcessRig:
         self.daemon = RigBus(self._daemon_raw, can_filters=proto.filters(DAEMON_RX))
         self.plant = make_plant(cfg.rig, cfg.encoder, seed=seed)
         self.emulator = Emulator(
-            settings, self.plant, on_state=on_state, clock=clock.now_s, protocol=proto
+            settings,
+            self.plant,
+            on_state=on_state,
+            on_speed=on_speed,
+            clock=clock.now_s,
+            protocol=proto,
         )
         self._tamper = tamper
         self.stats = self.daemon.stats
@@ -176,8 +182,17 @@ def run_sim(
         t = None if wall_clock else round(rec["plant_time_s"] * 1e9)  # the file's time base
         add[0](PLANT_STATE, rec, t)
 
+    # a sink that discards every record (no log): no plant state record, only the speed
+    logs = getattr(sink, "logs_records", True)
     rig = InProcessRig(
-        cfg, clock, settings=settings, on_state=on_state, tamper=tamper, seed=seed, protocol=proto
+        cfg,
+        clock,
+        settings=settings,
+        on_state=on_state if logs else None,
+        on_speed=true_speed.append if keep_traces and not logs else None,
+        tamper=tamper,
+        seed=seed,
+        protocol=proto,
     )
     try:
         loop = ControlLoop(

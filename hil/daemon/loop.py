@@ -101,6 +101,8 @@ class ControlLoop:
         #: the bus's answers are already queued when send() returns (hil sim's in-process rig)
         self.synchronous = answers_synchronously
         self.sink = sink or NullSink()
+        #: False: the sink discards every record (``--no-log``, a sweep): none is built
+        self._records = bool(getattr(self.sink, "logs_records", True))
         if self.lockstep and hasattr(self.sink, "put_wait"):  # no deadlines: lose nothing
             self._put = lambda topic, rec, t=None: self.sink.put_wait(topic, rec, t, 1.0)
             many = getattr(self.sink, "put_many_wait", None)
@@ -314,6 +316,10 @@ class ControlLoop:
             self.result.events.append(("error", f"last frames not logged: {exc}"))
 
     def _stats_record(self, final: bool = False) -> None:
+        if not self._records:  # a bounded daemon's window still feeds its histograms
+            if self.jitter.keep is not None:
+                self.jitter.window()
+            return
         r, rig = self.result, self.rig
         rec = {
             "cycles": r.cycles,
@@ -445,10 +451,12 @@ class ControlLoop:
         lateness_us = (wake - deadline) * 1e-3
         self.jitter.add(lateness_us, cycle_us)
         self._trace(n, t_s, reference, step)
-        timing = (deadline, wake, t_sync, t_enc, t_cmd, compute_us, lateness_us, cycle_us)
-        record = self._cycle_record(n, t_s, reference, sp, step, skipped, timing)
-        self._batch.append((CYCLE, record, self._log_time))
-        self._hand_off()
+        if self._records:
+            timing = (deadline, wake, t_sync, t_enc, t_cmd, compute_us, lateness_us, cycle_us)
+            record = self._cycle_record(n, t_s, reference, sp, step, skipped, timing)
+            self._batch.append((CYCLE, record, self._log_time))
+        if self._batch:
+            self._hand_off()
         if self.result.cycles % self._stats_every == 0:
             self._once_a_second(n)
 

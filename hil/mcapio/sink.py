@@ -110,6 +110,8 @@ class Sink:
     path: Path | None = None
     #: False when ``logging.frames`` is off: producers skip building /can/* records
     logs_frames: bool = True
+    #: False when every record is discarded (:class:`NullSink`): producers build none
+    logs_records: bool = True
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         """Queue ``record`` for ``topic``; ``log_time_ns`` defaults to now (epoch ns)."""
@@ -163,10 +165,21 @@ class Sink:
         self.close()
 
 
+#: the methods a sink takes records through
+_PUT_METHODS = ("put", "put_many", "put_wait", "put_many_wait")
+
+
 class NullSink(Sink):
     """Logging disabled: accepts and discards everything."""
 
     logs_frames = False
+
+    @property
+    def logs_records(self) -> bool:  # type: ignore[override]
+        """False, unless a subclass takes records through a put of its own (a test's sink
+        that keeps some): then it is given them."""
+        cls = type(self)
+        return any(getattr(cls, m) is not getattr(NullSink, m) for m in _PUT_METHODS)
 
     def put(self, topic: str, record: dict, log_time_ns: int | None = None) -> bool:
         return True
