@@ -519,7 +519,7 @@ class RigBus:
                 return None
             if msg.is_error_frame:
                 self._on_error_frame(msg)
-            elif self.kernel_filtered or self._ours(msg):
+            elif (self._sock is not None and self.kernel_filtered) or self._ours(msg):
                 self.stats["rx"] += 1
                 return msg
             else:

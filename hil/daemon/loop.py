@@ -527,7 +527,7 @@ class ControlLoop:
             self.on_progress(n + 1, self.n_end, str(self.state))
 
     def _read_measurement(self, n: int, sent_ns: int) -> Measurement | None:
-        m = self.rig.read(n, self._timeout_left(sent_ns))
+        m = self.rig.read(n, _no_wait if self.synchronous else self._timeout_left(sent_ns))
         if m is None and self.lockstep and not self.synchronous:
             raise _Abort(
                 f"lockstep: no ENCODER({n}) within timing.lockstep_abort_s = "

@@ -89,12 +89,13 @@ def _ripple(t: np.ndarray, y: np.ndarray, steps) -> float:
 def margin_metrics(cfg, metrics) -> dict:
     """The model's margins asked for in ``metrics`` (None each, with ``margins_error``, when
     the model has none: a delay beyond T, a controller whose response never settles)."""
-    from hil.sweep.margins import margins
     from hil.sweep.spec import MARGIN_METRICS
 
     want = [m for m in metrics if m in MARGIN_METRICS]
     if not want:
         return {}
+    from hil.sweep.margins import margins  # scipy.linalg: 0.5 s to import, only for these
+
     try:
         m = margins(cfg).as_dict()
     except (ValueError, np.linalg.LinAlgError) as exc:

@@ -16,6 +16,14 @@ from dataclasses import dataclass
 from hil.sweep.evaluate import evaluate_point
 
 _BASE: dict | None = None  # the worker's base config (set once by the pool's initializer)
+#: what a point runs, imported once in the fork server that the pool's workers fork from
+#: (each worker would import it again: ~1 s of CPU at the start of a sweep)
+PRELOAD = (
+    "hil.sweep.evaluate",
+    "hil.daemon.inprocess_rig",
+    "hil.daemon.controller_builder",
+    "hil.metrics",
+)
 
 
 @dataclass(frozen=True)
@@ -112,6 +120,8 @@ def _run_pool(base, chunks, opts, workers, collect) -> None:
 
     # forkserver/spawn: no fork of a parent that may hold threads (the Dask client, a writer)
     ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
+    if os.name == "posix":  # no effect on a fork server already running
+        ctx.set_forkserver_preload(list(PRELOAD))
     with ProcessPoolExecutor(
         max_workers=min(workers, len(chunks)) or 1,
         mp_context=ctx,
