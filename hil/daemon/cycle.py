@@ -92,6 +92,9 @@ class State(enum.StrEnum):
 ACTIVE = (State.ARMED, State.RUNNING, State.STOPPING)
 #: states in which the controller runs
 CONTROLLING = (State.RUNNING, State.STOPPING)
+#: states that :meth:`Supervisor._advance` moves on from (one test a step once running, not
+#: the five ``State.X`` lookups of its rules: ~0.1 us each through the enum class)
+ADVANCING = (State.INIT, State.READY, State.ARMED)
 
 
 class Refused(Exception):
@@ -367,7 +370,7 @@ class Supervisor:
         gap = self._measure(n, measurement, skipped, events)
         if self.state is not State.FAULT:
             self._health(gap, measurement, now_s, events)
-        if self.state is not State.FAULT and self.state is not State.STOPPED:
+        if self.state in ADVANCING:
             self._advance(n, measurement, now_s, events)
         reset = self._reset_edge(events) if self.state is State.ARMED else False
         self._fill(out, measurement)
