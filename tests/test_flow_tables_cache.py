@@ -94,3 +94,26 @@ def test_flows_that_differ_only_in_a_guard_or_the_grid_share_no_tables(
         else:
             assert region == 0
             assert z[0] == pytest.approx(1.5, rel=1e-12) and z[1] == pytest.approx(1.0)
+
+
+# tests/conftest.py empties the caches before each test: the second of these two tests
+# builds the plant the first one built, and still computes its tables (under mutmut, a
+# mutant of the table code would otherwise never run in a process forked after the clean
+# run). In file order, as pytest runs them.
+
+
+def test_conftest_order_first_builds_the_default_plant() -> None:
+    cfg = _cfg()
+    make_plant(cfg.rig, cfg.encoder)
+    assert integrate._TABLES
+
+
+def test_conftest_order_second_builds_the_same_plant_from_nothing(monkeypatch) -> None:
+    built = []
+    real = PiecewiseAffineFlow._build
+    monkeypatch.setattr(
+        PiecewiseAffineFlow, "_build", lambda self, nxt: built.append(1) or real(self, nxt)
+    )
+    cfg = _cfg()
+    make_plant(cfg.rig, cfg.encoder)
+    assert built == [1]
