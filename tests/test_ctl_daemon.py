@@ -117,10 +117,11 @@ def _check_log(path: Path) -> None:
     i0 = states.index("stopping")
     i1 = states.index("stopped", i0)
     ramp = cycles[i0:i1]
-    # the ramp in closed form: sp0 - k * rate * T per deadline (skipped ones included)
+    # the ramp in closed form: sp0 - k * rate * T per deadline (skipped ones included, also
+    # those skipped just before the first stopping cycle: it counts them, as every cycle does)
     sp0 = 60.0
     for r in ramp:
-        k = r["seq"] - ramp[0]["seq"] + 1
+        k = r["seq"] - ramp[0]["seq"] + 1 + ramp[0]["skipped_cycles"]
         want = max(0.0, sp0 - k * RAMP * PERIOD)
         assert r["setpoint_rad_s"] == pytest.approx(want, abs=1e-9), r["seq"]
         assert r["command_mode"] != 0  # closed loop down to zero
