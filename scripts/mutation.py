@@ -17,11 +17,19 @@ to `.mutation/survivors.md`, for docs/testing.md to explain or a test to kill.
 
 `--mutants` (mutmut 3 takes fnmatch globs of mutant names) runs and reports only the matching
 mutants of a group: one file or function re-scored without the whole group's run.
+`--sample N` runs every N-th mutant instead of the group's own sample (`--sample 1`: all).
+
+`--recheck GROUP` runs no mutmut: the latest run's survivors, on that run's own mutants in its
+scratch copy, against the group's tests/test_mutants_*.py as they are now (mutmut's
+trampoline, one child forked per mutant). A new test file would change mutmut's test
+selection, which resets every verdict of the group; this keeps the run's verdicts and moves
+the survivors the new tests kill to killed (listed in `.mutation/GROUP.json`, "rechecked").
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import fnmatch
 import json
@@ -85,6 +93,10 @@ GROUPS = (
             "plant_emulator/fixed_order.py",
         ),
         ("tests/test_plant_*.py", "tests/test_mutants_plant*.py"),
+        # the same open-loop run in subprocesses under every BLAS kernel, compared with
+        # itself: a mutant changes every variant alike, so it only fails where a faster test
+        # fails too (1.2 s of the 7.5 s every surviving mutant would run)
+        ("tests/test_plant_portable.py::test_open_loop_plant_equal_under_every_kernel",),
         # 1840 mutants whose survivors each run ~6 s of plant tests: about 45 min in all
         # here, so a fixed sample of every 6th mutant (by name) is run
         sample=6,
@@ -348,7 +360,85 @@ def _merge(earlier: dict, part: dict) -> dict:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+RECHECKED = "killed by a test added after the run"
+
+
+_RECHECK = """
+import os, signal, sys, pytest
+from mutmut.mutation.trampoline import set_mutant_under_test
+tests = sys.argv[1:]
+args = ["-q", "-x", "-p", "no:cacheprovider", *tests]
+pytest.main(["--collect-only", *args])  # imports once; each mutant forks from here
+for name in [""] + sys.stdin.read().split():
+    pid = os.fork()
+    if pid == 0:
+        set_mutant_under_test(name)
+        signal.alarm(600)  # a mutant that loops: killed by the alarm, a timeout
+        sys.stdout = sys.stderr = open(os.devnull, "w")
+        os._exit(int(pytest.main(args)))
+    _, status = os.waitpid(pid, 0)
+    print(name or "-", os.waitstatus_to_exitcode(status), file=sys.__stderr__, flush=True)
+"""
+
+
+def _killed_by(mutants_dir: Path, mutants: list[str], tests: list[str]) -> list[str]:
+    """The mutants for which ``tests`` fail: mutmut's own trampoline in the run's mutants/
+    folder, each mutant in a child forked after the imports (as mutmut runs them).
+    Refuses if the tests fail with no mutant."""
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    res = subprocess.run(
+        [sys.executable, "-c", _RECHECK, *tests],
+        cwd=mutants_dir,
+        env=env,
+        input=" ".join(mutants),
+        text=True,
+        capture_output=True,
+        check=False,
+    )
+    codes = dict(line.rsplit(" ", 1) for line in res.stderr.splitlines() if line.count(" ") == 1)
+    if codes.get("-") != "0":
+        raise SystemExit(f"the tests fail without a mutant: {' '.join(tests)}\n{res.stderr}")
+    # 5: no test collected (a wrong selection, not a kill)
+    return [m for m in mutants if codes.get(m, "0") not in ("0", "5")]
+
+
+def recheck_group(group: Group, scratch: Path, run: dict) -> dict:
+    """The run's survivors against the group's tests/test_mutants_*.py as they are now,
+    on the run's own mutants (no new mutmut run: a new test file changes mutmut's test
+    selection, which makes it reset every verdict). Kills move from survived to killed;
+    their names are kept in the result's ``rechecked``."""
+    mutants_dir = scratch / group.name / "mutants"
+    if not mutants_dir.is_dir():
+        raise SystemExit(f"[{group.name}] no run to recheck in {mutants_dir}")
+    tests = [t for t in _expand(group.tests) if t.startswith("tests/test_mutants_")]
+    for t in tests:
+        shutil.copy2(ROOT / t, mutants_dir / t)
+    checked = [m for _mod, m, st, _d in run["survivors"] if st in SURVIVED | UNCOVERED]
+    killed = _killed_by(mutants_dir, checked, tests)
+    gone = set(killed)
+    by_mod = Counter(_module_of(m) for m in killed)
+    rows = [
+        dict(
+            r,
+            killed=r["killed"] + by_mod[r["module"]],
+            survived=r["survived"] - by_mod[r["module"]],
+            score=(r["killed"] + r["timeout"] + by_mod[r["module"]]) / r["mutants"],
+        )
+        for r in run["rows"]
+    ]
+    print(f"[{group.name}] recheck: {len(killed)} of {len(checked)} survivors killed")
+    return dict(
+        run,
+        rows=rows,
+        survivors=[s for s in run["survivors"] if s[1] not in gone],
+        rechecked=sorted(set(run.get("rechecked", [])) | gone),
+        recheck_tests=tests,
+        recheck_finished=dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
+        recheck_machine=_machine(),
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("groups", nargs="*", help="groups to run (default: all)")
     p.add_argument("--list", action="store_true", help="list the groups and exit")
@@ -373,6 +463,19 @@ def main(argv: list[str] | None = None) -> int:
         help="with --resume: run only the mutants an interrupted run left unchecked",
     )
     p.add_argument(
+        "--recheck",
+        action="store_true",
+        help="no mutmut run: the latest run's survivors (.mutation/GROUP.json, its scratch "
+        "copy) against the group's tests/test_mutants_*.py as they are now",
+    )
+    p.add_argument(
+        "--sample",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run every N-th mutant (by name) instead of the group's own sample (1: all)",
+    )
+    p.add_argument(
         "--mutants",
         nargs="+",
         default=(),
@@ -380,12 +483,54 @@ def main(argv: list[str] | None = None) -> int:
         help="run and report only the mutants whose names match these fnmatch globs "
         "(e.g. 'hil.control.base.*'); with one group only",
     )
+    return p
+
+
+def _write_report(out: Path, chosen: list[Group], total: float) -> str:
+    """report.md and survivors.md from every group's latest result in ``out``."""
+    runs = [
+        json.loads((out / f"{g.name}.json").read_text())
+        for g in GROUPS
+        if (out / f"{g.name}.json").is_file()
+    ]
+    table = _table([r for run in runs for r in run["rows"]])
+    lines = "".join(
+        f"- {run['group']}: finished {run['finished']}, {run['seconds'] / 60:.1f} min; "
+        f"{run['machine']}"
+        + (
+            f"; rechecked {run['recheck_finished']}: {len(run['rechecked'])} survivors "
+            f"killed by {', '.join(run['recheck_tests'])}"
+            if run.get("rechecked")
+            else ""
+        )
+        + "\n"
+        for run in runs
+    )
+    report = (
+        f"# Mutation score (mutmut)\n\nThis run: {', '.join(g.name for g in chosen)}, "
+        f"{total / 60:.1f} min. Groups:\n\n{lines}\n{table}"
+    )
+    (out / "report.md").write_text(report)
+    with open(out / "survivors.md", "w") as f:
+        f.write("# Surviving mutants (every group's latest run)\n\n")
+        for run in runs:
+            for _mod, mutant, status, diff in run["survivors"]:
+                f.write(f"## {mutant} ({status})\n\n```diff\n{diff.strip()}\n```\n\n")
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _parser()
     a = p.parse_args(argv)
     if a.list:
         for g in GROUPS:
             print(f"{g.name}: {' '.join(_expand(g.sources))} <- {' '.join(_expand(g.tests))}")
         return 0
     chosen = [g for g in GROUPS if not a.groups or g.name in a.groups]
+    if a.sample is not None:
+        if a.sample < 1:
+            p.error("--sample must be >= 1")
+        chosen = [dataclasses.replace(g, sample=a.sample) for g in chosen]
     unknown = set(a.groups) - {g.name for g in GROUPS}
     if unknown:
         p.error(f"unknown group(s): {', '.join(sorted(unknown))}")
@@ -398,6 +543,12 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     for g in chosen:
         t0 = time.monotonic()
+        if a.recheck:
+            path = a.out / f"{g.name}.json"
+            if not path.is_file():
+                p.error(f"--recheck: no earlier run of {g.name} in {a.out}")
+            path.write_text(json.dumps(recheck_group(g, scratch, json.loads(path.read_text()))))
+            continue
         rows, survivors = run_group(g, scratch, a.out, a.resume, a.unchecked, tuple(a.mutants))
         run = {
             "group": g.name,
@@ -412,29 +563,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.mutants and path.is_file():
             run = _merge(json.loads(path.read_text()), run)
         path.write_text(json.dumps(run, indent=1))
-    total = time.monotonic() - started
-    # the table: every group's latest run (this one's, or an earlier one kept in --out)
-    runs = [
-        json.loads((a.out / f"{g.name}.json").read_text())
-        for g in GROUPS
-        if (a.out / f"{g.name}.json").is_file()
-    ]
-    table = _table([r for run in runs for r in run["rows"]])
-    lines = "".join(
-        f"- {run['group']}: finished {run['finished']}, {run['seconds'] / 60:.1f} min; "
-        f"{run['machine']}\n"
-        for run in runs
-    )
-    report = (
-        f"# Mutation score (mutmut)\n\nThis run: {', '.join(g.name for g in chosen)}, "
-        f"{total / 60:.1f} min. Groups:\n\n{lines}\n{table}"
-    )
-    (a.out / "report.md").write_text(report)
-    with open(a.out / "survivors.md", "w") as f:
-        f.write("# Surviving mutants (every group's latest run)\n\n")
-        for run in runs:
-            for _mod, mutant, status, diff in run["survivors"]:
-                f.write(f"## {mutant} ({status})\n\n```diff\n{diff.strip()}\n```\n\n")
+    report = _write_report(a.out, chosen, time.monotonic() - started)
     print()
     print(report)
     print(f"survivors' diffs: {a.out / 'survivors.md'}")
