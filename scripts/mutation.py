@@ -20,7 +20,7 @@ mutants of a group: one file or function re-scored without the whole group's run
 `--sample N` runs every N-th mutant instead of the group's own sample (`--sample 1`: all).
 
 `--recheck GROUP` runs no mutmut: the latest run's survivors, on that run's own mutants in its
-scratch copy, against the group's tests/test_mutants_*.py as they are now (mutmut's
+scratch copy, against the group's tests/test_mutants_*.py new or changed since (mutmut's
 trampoline, one child forked per mutant). A new test file would change mutmut's test
 selection, which resets every verdict of the group; this keeps the run's verdicts and moves
 the survivors the new tests kill to killed (listed in `.mutation/GROUP.json`, "rechecked").
@@ -32,6 +32,7 @@ import argparse
 import dataclasses
 import datetime as dt
 import fnmatch
+import hashlib
 import json
 import os
 import platform
@@ -402,21 +403,44 @@ def _killed_by(mutants_dir: Path, mutants: list[str], tests: list[str]) -> list[
     return [m for m in mutants if codes.get(m, "0") not in ("0", "5")]
 
 
-def recheck_group(group: Group, scratch: Path, run: dict) -> dict:
-    """The run's survivors against the group's tests/test_mutants_*.py as they are now,
-    on the run's own mutants (no new mutmut run: a new test file changes mutmut's test
-    selection, which makes it reset every verdict). Kills move from survived to killed;
-    their names are kept in the result's ``rechecked``."""
-    mutants_dir = scratch / group.name / "mutants"
-    if not mutants_dir.is_dir():
-        raise SystemExit(f"[{group.name}] no run to recheck in {mutants_dir}")
-    tests = [t for t in _expand(group.tests) if t.startswith("tests/test_mutants_")]
+def recheck_group(group: Group, scratch: Path, run: dict, globs: tuple[str, ...] = ()) -> dict:
+    """The run's survivors (those matching ``globs``, all without) against the group's
+    tests/test_mutants_*.py that are new or changed since the run copied the tree (the
+    others ran in it), on the run's own mutants: no new mutmut run, as a new test file
+    changes mutmut's test selection, which makes it reset every verdict. Kills move from
+    survived to killed, named in the result's ``rechecked``; each verdict is kept in the
+    scratch copy's recheck.json for these test files' contents, so a later recheck (of the
+    same run resumed, say) does not redo it."""
+    work = scratch / group.name
+    if not (work / "mutants").is_dir():
+        raise SystemExit(f"[{group.name}] no run to recheck in {work}")
+    tests = [
+        t
+        for t in _expand(group.tests)
+        if t.startswith("tests/test_mutants_")
+        and (not (work / t).is_file() or (work / t).read_bytes() != (ROOT / t).read_bytes())
+    ]
+    if not tests:
+        raise SystemExit(f"[{group.name}] no new or changed tests/test_mutants_*.py to recheck")
     for t in tests:
-        shutil.copy2(ROOT / t, mutants_dir / t)
-    checked = [m for _mod, m, st, _d in run["survivors"] if st in SURVIVED | UNCOVERED]
-    killed = _killed_by(mutants_dir, checked, tests)
-    gone = set(killed)
-    by_mod = Counter(_module_of(m) for m in killed)
+        shutil.copy2(ROOT / t, work / "mutants" / t)
+    key = " ".join(f"{t}:{hashlib.sha256((ROOT / t).read_bytes()).hexdigest()[:16]}" for t in tests)
+    cache_path = work / "recheck.json"
+    cache = json.loads(cache_path.read_text()) if cache_path.is_file() else {}
+    done = cache.setdefault(key, {})  # mutant -> killed
+    wanted = [
+        m
+        for _mod, m, st, _d in run["survivors"]
+        if st in SURVIVED | UNCOVERED and (not globs or any(fnmatch.fnmatch(m, g) for g in globs))
+    ]
+    todo = [m for m in wanted if m not in done]
+    for m in todo:
+        done[m] = False
+    for m in _killed_by(work / "mutants", todo, tests):
+        done[m] = True
+    cache_path.write_text(json.dumps(cache, indent=1))
+    gone = {m for m in wanted if done[m]}
+    by_mod = Counter(_module_of(m) for m in gone)
     rows = [
         dict(
             r,
@@ -426,7 +450,7 @@ def recheck_group(group: Group, scratch: Path, run: dict) -> dict:
         )
         for r in run["rows"]
     ]
-    print(f"[{group.name}] recheck: {len(killed)} of {len(checked)} survivors killed")
+    print(f"[{group.name}] recheck: {len(gone)} of {len(wanted)} survivors killed")
     return dict(
         run,
         rows=rows,
@@ -547,7 +571,8 @@ def main(argv: list[str] | None = None) -> int:
             path = a.out / f"{g.name}.json"
             if not path.is_file():
                 p.error(f"--recheck: no earlier run of {g.name} in {a.out}")
-            path.write_text(json.dumps(recheck_group(g, scratch, json.loads(path.read_text()))))
+            run = recheck_group(g, scratch, json.loads(path.read_text()), tuple(a.mutants))
+            path.write_text(json.dumps(run, indent=1))
             continue
         rows, survivors = run_group(g, scratch, a.out, a.resume, a.unchecked, tuple(a.mutants))
         run = {

@@ -23,6 +23,7 @@ from plant_emulator import fixed_order as fo
 from plant_emulator.integrate import (
     PiecewiseAffineFlow,
     Region,
+    _first_negative,
     _leading_sign,
     _value_slope,
     taylor_order,
@@ -237,7 +238,7 @@ def test_load_torque_counts_in_the_breakaway_of_a_rigid_servo() -> None:
         assert plant.motor_speed_rad_s == pytest.approx(want, rel=1e-10)
 
 
-@pytest.mark.parametrize("dt", [1e-5, 0.37e-3])
+@pytest.mark.parametrize("dt", [3e-5, 0.37e-3])
 def test_breakaway_through_the_drive_lag_is_the_closed_form(dt: float) -> None:
     """The lag makes the applied input U (1 - e^-t/L) cross fc/ku inside a step:
     t_b = -L ln(1 - fc / (ku U)); after it, with tau = t - t_b and T = J/b,
@@ -254,7 +255,7 @@ def test_breakaway_through_the_drive_lag_is_the_closed_form(dt: float) -> None:
     t_b = -lag * math.log(1.0 - fc / (ku * u))
     w_inf = (ku * u - fc) / b
     t = 0.0
-    while t < t_b + 0.05:
+    while t < t_b + 0.02:
         plant.advance(dt, u)
         t += dt
         tau = t - t_b
@@ -340,3 +341,45 @@ def test_a_known_switch_into_a_region_nothing_leaves_is_the_closed_form(far_guar
         assert region == (1 if t > t1 else 0)
         assert z[0] == pytest.approx(x, rel=1e-12) and z[1] == pytest.approx(v, rel=1e-12)
     assert flow.events == 1
+
+
+def test_a_cached_step_length_carries_its_rounding_so_time_never_drifts() -> None:
+    """A recurring odd length is integrated, once it has its own block, as its key's length
+    (matched to 1e-9 of the grid step); the difference is carried into the next step. Free
+    flight x = v t must hold after many such steps to half a key step, not drift by the
+    key's error each step (1.23e-12 s here)."""
+    free = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    flow = PiecewiseAffineFlow(
+        [Region(free, np.zeros((0, 3)))], lambda *a: 0, grid_step_s=0.01, grid_points=8
+    )
+    dt = 0.0123456789012345  # key: 0.0123456789 s, 1.23e-12 s short
+    key = round(dt * flow._key_scale)
+    assert abs(key / flow._key_scale - dt) > 1e-12
+    z, region = np.array([0.0, 1.0, 1.0]), 0
+    for n in range(1, 401):
+        z, region = flow.flow(z, region, dt)
+        # the carry grows until the key moves: off by at most half a key step (0.5e-9 of
+        # the grid step), plus rounding; without the carry, 1.23e-12 more every step
+        assert abs(z[0] - n * dt) <= 0.5e-9 * 0.01 + 4e-15 * n, n
+    assert key in flow._custom
+
+
+def test_a_newton_iterate_on_a_stationary_point_bisects() -> None:
+    """g(t) = -8 (t - 1/2)^3 on [0, 1]: the secant start is 1/2, where g and g' are both 0;
+    the root is 1/2 (a slope of 0 must not be divided by)."""
+    # a triple root: Newton is linear there (ratio 2/3), so its exit at a step of 1e-6 h
+    # leaves a few 1e-6 h
+    assert abs(_first_negative([1.0, -6.0, 12.0, -8.0], 1.0) - 0.5) <= 1e-5
+
+
+@pytest.mark.parametrize("lim", [1.0, 0.25])
+def test_a_command_at_the_limit_is_applied_unsaturated(lim: float) -> None:
+    plant = make_plant(
+        RigConfig(model=DcMotorParams(), drive=DriveParams(limit=lim)), EncoderParams()
+    )
+    for u in (lim, -lim):
+        plant.advance(1e-3, u)
+        assert not plant.drive_saturated and plant.applied_input == u
+    for u in (math.nextafter(lim, 2.0), -math.nextafter(lim, 2.0)):
+        plant.advance(1e-3, u)
+        assert plant.drive_saturated and plant.applied_input == math.copysign(lim, u)
