@@ -383,3 +383,34 @@ def test_a_command_at_the_limit_is_applied_unsaturated(lim: float) -> None:
     for u in (math.nextafter(lim, 2.0), -math.nextafter(lim, 2.0)):
         plant.advance(1e-3, u)
         assert plant.drive_saturated and plant.applied_input == math.copysign(lim, u)
+
+
+def _free_then_brake(acc: float = 3.0) -> PiecewiseAffineFlow:
+    """z = [x, v, 1]: free flight while 1 - x >= 0, then constant deceleration (no guard)."""
+    free = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    brake = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -acc], [0.0, 0.0, 0.0]])
+    return PiecewiseAffineFlow(
+        [Region(free, np.array([[-1.0, 0.0, 1.0]])), Region(brake, np.zeros((0, 3)))],
+        lambda *a: pytest.fail("a known switch went to the transition"),
+        grid_step_s=0.01,
+        grid_points=4,
+        next_region=[[1], []],
+    )
+
+
+@pytest.mark.parametrize("dt", [0.0237, 0.0537])
+def test_recurring_odd_steps_through_a_known_switch_are_the_closed_form(dt: float) -> None:
+    """Shorter than a block (0.04 s; its own block after a few uses, the switch at x = 1
+    inside a cached step, in its first grid interval) and longer than one (never cached):
+    x = t, then x = 1 + (t - 1) - A (t - 1)^2 / 2 from t = 1."""
+    acc = 3.0
+    flow = _free_then_brake(acc)
+    z, region = np.array([0.0, 1.0, 1.0]), 0
+    for n in range(1, int(1.5 / dt)):
+        z, region = flow.flow(z, region, dt)
+        t = n * dt
+        x = t if t <= 1.0 else t - 0.5 * acc * (t - 1.0) ** 2
+        assert region == (1 if t > 1.0 else 0)
+        assert z[0] == pytest.approx(x, rel=1e-11, abs=1e-11), n
+    assert flow.events == 1
+    assert (round(dt * flow._key_scale) in flow._custom) == (dt < 0.04)
