@@ -290,7 +290,8 @@ def run_group(
         by_module.setdefault(mod, Counter())[status] += 1
         if status not in KILLED | TIMEOUT:
             survivors.append((mod, mutant, status))
-    diffs = _diffs(work, [m for _, m, _ in survivors])
+    # a diff for each mutant with a verdict (one not checked has none to explain yet)
+    diffs = _diffs(work, [m for _, m, st in survivors if st in SURVIVED | UNCOVERED])
     survivors = [(mod, m, st, diffs.get(m, "")) for mod, m, st in survivors]
     rows = []
     for mod, c in sorted(by_module.items()):
