@@ -176,6 +176,27 @@ def test_a_bad_chunk_length_in_a_finished_log_uses_the_chunk_index(tmp_path: Pat
     assert "finished" in report.summary() and "unfinished" not in report.summary()
 
 
+@pytest.mark.parametrize("length", [1 << 62, 1 << 20], ids=["beyond any memory", "beyond the file"])
+def test_a_skipped_chunk_s_damaged_message_index_is_not_read_as_a_size(
+    tmp_path: Path, length: int
+) -> None:
+    """The long fuzz profile's find: a skipped chunk's lost messages are counted from its
+    message index, whose record length, damaged, was read as a size (MemoryError)."""
+    path = _chunked_log(tmp_path / "m.mcap")
+    off, n = _chunk_offsets(path)[3]
+    data = bytearray(path.read_bytes())
+    data[off + n // 2 : off + n // 2 + 16] = bytes(16)  # the chunk: skipped, CRC
+    index_at = off + 9 + struct.unpack_from("<Q", data, off + 1)[0]  # its message index
+    assert data[index_at] == 0x07  # Message Index opcode
+    struct.pack_into("<Q", data, index_at + 1, length)
+    path.write_bytes(bytes(data))
+    report = mcapio.SalvageReport(str(path))
+    msgs = [m for m in salvage(path, report) if type(m).__name__ == "Message"]
+    assert len(msgs) == 360
+    assert report.complete and report.chunks_bad == 1 and report.chunks_ok == 9
+    assert report.messages_lost == {}  # unknown: its index is damaged too
+
+
 def test_a_zero_length_record_is_skipped(tmp_path: Path) -> None:
     path = tmp_path / "z.mcap"
     with open(path, "xb") as f:

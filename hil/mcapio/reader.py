@@ -44,6 +44,8 @@ _OPHEAD = struct.Struct("<BQ")
 _FOOTER_TAIL = 1 + 8 + 20 + len(MAGIC)  # footer record + closing magic
 _CHUNK_TIMES = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 _U64 = struct.Struct("<Q")
+#: a Message Index record's body head: channel id, byte length of its (log time, offset) entries
+_INDEX_LENGTH = struct.Struct("<HI")
 
 
 @dataclass
@@ -262,7 +264,7 @@ def _indexed(f, size: int, summary, report: SalvageReport, with_messages: bool) 
         except Exception as exc:
             if kind == 0:
                 report.chunks_bad += 1
-                for cid, n in _index_counts(f, idx).items():
+                for cid, n in _index_counts(f, idx, size).items():
                     lost[cid] = lost.get(cid, 0) + n
                 report.notes.append(f"chunk at byte {offset} skipped: {type(exc).__name__}: {exc}")
             else:
@@ -301,18 +303,22 @@ def _header(f, size: int, report: SalvageReport) -> Header | None:
     return None
 
 
-def _index_counts(f, ci) -> dict[int, int]:
-    """channel id -> messages a chunk held, from its message index records (after it)."""
+def _index_counts(f, ci, size: int) -> dict[int, int]:
+    """channel id -> messages a chunk held, from its message index records (after it).
+
+    Only a record's head and its entries' length are read, each checked against the file's
+    ``size`` first: a damaged length is never used as a read size (one was 2^62 bytes: a
+    MemoryError found by the long fuzz profile)."""
     out: dict[int, int] = {}
     for cid, offset in ci.message_index_offsets.items():
         try:
             f.seek(offset)
             opcode, n = _OPHEAD.unpack(f.read(9))
-            body = f.read(n)
-            if opcode != Opcode.MESSAGE_INDEX or len(body) < 6:
+            if opcode != Opcode.MESSAGE_INDEX or n < 6 or offset + 9 + n > size:
                 continue
-            (length,) = struct.unpack_from("<I", body, 2)
-            out[cid] = length // 16
+            _, length = _INDEX_LENGTH.unpack(f.read(6))
+            if 6 + length <= n:
+                out[cid] = length // 16
         except (struct.error, OSError):
             continue
     return out
