@@ -42,6 +42,9 @@ HEARTBEAT, DAEMON_HEARTBEAT, EMCY = "HEARTBEAT", "DAEMON_HEARTBEAT", "EMCY"
 #: what the rig receives and what the daemon receives
 RIG_RX = (SYNC, COMMAND, DAEMON_HEARTBEAT)
 DAEMON_RX = (ENCODER, HEARTBEAT, EMCY)
+#: what the daemon's socket listens to: its rig's frames and SYNC, which only another master
+#: can have sent (SocketCAN does not loop a socket's own frames back to it): a second master
+DAEMON_LISTEN = (*DAEMON_RX, SYNC)
 #: SYNC.seq and COMMAND.seq wrap here (their 16-bit width in the DBC; checked at load)
 SEQ_MODULUS = 1 << 16
 

@@ -171,7 +171,7 @@ def run_bus_table(
     ``args.lockstep`` against `hil emulate --lockstep`; armed by the operator's --arm, one
     daemon per rig); the caller opened ``sink``."""
     from drivers.bus import BusOpenError, RigBus, bitrate_in_effect, open_bus_from
-    from drivers.protocol import DAEMON_RX, Protocol
+    from drivers.protocol import DAEMON_LISTEN, Protocol
     from hil.commands.common import Stopper
     from hil.daemon.busload import checked_bus_load, checked_requested_bitrate
     from hil.daemon.loop import ControlLoop
@@ -192,7 +192,7 @@ def run_bus_table(
     lock = RigLock(rig_lock_key_of_bus(raw_bus, cfg.bus.node_id, cfg.bus.id_base)).acquire()
     tee = TeeSink(sink)
     try:
-        bus = RigBus(raw_bus, can_filters=proto.filters(DAEMON_RX))
+        bus = RigBus(raw_bus, can_filters=proto.filters(DAEMON_LISTEN))
         lockstep = bool(getattr(args, "lockstep", False))
         clock = (
             SimulatedClock()

@@ -165,7 +165,7 @@ def profile_errors(profile: _Profile | None) -> tuple[type[BaseException], ...]:
 def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock, instance):
     """The loop over the opened bus until it ends; a lost bus is an ``error`` result."""
     from drivers.bus import BusLost, RigBus
-    from drivers.protocol import DAEMON_RX
+    from drivers.protocol import DAEMON_LISTEN
     from hil.daemon.bootcount import next_boot_counter
     from hil.daemon.loop import ControlLoop
     from hil.daemon.operator import OperatorDesk
@@ -179,7 +179,7 @@ def _run_loop(args, cfg, proto, raw_bus, sink, duration, bitrate, progress, sock
     profile = _rig_profile(cfg)
     bus = RigBus(
         raw_bus,
-        can_filters=proto.filters(DAEMON_RX) if profile is None else profile.filters,
+        can_filters=proto.filters(DAEMON_LISTEN) if profile is None else profile.filters,
         receive_buffer_bytes=cfg.bus.receive_buffer_bytes,
     )
     boot, boot_warning = next_boot_counter(instance)

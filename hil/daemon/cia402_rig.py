@@ -193,6 +193,7 @@ class Cia402RigLink:
         self._rpdo_id = 0x200 + nid
         self.heartbeat_period_s = 0.1  # the loop's call; CANopen has no master heartbeat here
         self.stale = 0
+        self.foreign_sync = 0  # CANopen: another SYNC producer is not detected (docs/daemon.md)
         self.rig_boot_counter: int | None = None
         self.reports: list[tuple[str, str, int | None]] = []
         self.rig_events: Counter[str] = Counter()

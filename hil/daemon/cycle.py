@@ -343,6 +343,12 @@ class Supervisor:
         if code != "no_error" and self.state in ACTIVE:
             self._enter(State.FAULT, f"rig EMCY {code}", self._pending)
 
+    def foreign_sync(self, seq: str) -> None:
+        """Another master's SYNC on the bus: a FAULT while the drive may be enabled (the rig
+        follows two masters; an answer to theirs can pass for our measurement)."""
+        if self.state in ACTIVE:
+            self._enter(State.FAULT, f"another master's SYNC on the bus (seq {seq})", self._pending)
+
     # ---- the cycle ----------------------------------------------------------------------
 
     def step(

@@ -26,7 +26,7 @@ import can
 
 from drivers.bus import RigBus
 from drivers.inprocess import in_process_pair
-from drivers.protocol import DAEMON_RX, Protocol
+from drivers.protocol import DAEMON_LISTEN, Protocol
 from hil.daemon.cycle import CommandMode
 from hil.daemon.loop import ControlLoop
 from hil.daemon.operator import OperatorDesk
@@ -82,7 +82,7 @@ class InProcessRig:
         self._clock = clock
         proto = protocol or Protocol(cfg.bus.node_id, cfg.bus.id_base)
         self._daemon_raw, self._rig_raw = in_process_pair(channel)
-        self.daemon = RigBus(self._daemon_raw, can_filters=proto.filters(DAEMON_RX))
+        self.daemon = RigBus(self._daemon_raw, can_filters=proto.filters(DAEMON_LISTEN))
         self.plant = make_plant(cfg.rig, cfg.encoder, seed=seed)
         self.emulator = Emulator(
             settings, self.plant, on_state=on_state, clock=clock.now_s, protocol=proto

@@ -505,6 +505,8 @@ class ControlLoop:
         for kind, what, boot in self.rig.reports:
             if kind == "heartbeat":
                 sup.rig_heartbeat(now, what, boot)
+            elif kind == "sync":
+                sup.foreign_sync(what)
             else:
                 sup.rig_emcy(what)
         self.rig.reports.clear()

@@ -216,6 +216,7 @@ def status_of(loop: ControlLoop) -> dict:
             "skipped_cycles": loop.jitter.skipped,
             "encoder_missing": sup.counters.encoder_missing,
             "stale_encoder": loop.rig.stale,
+            "foreign_sync": loop.rig.foreign_sync,
             "malformed": sum(loop.rig.malformed().values()),
             "bus_load": loop.load.load_worst,
             "bus": dict(getattr(loop.bus, "stats", {}) or {}),

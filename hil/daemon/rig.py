@@ -19,7 +19,7 @@ import can
 from drivers.protocol import (
     COMMAND,
     DAEMON_HEARTBEAT,
-    DAEMON_RX,
+    DAEMON_LISTEN,
     EMCY,
     ENCODER,
     HEARTBEAT,
@@ -77,8 +77,10 @@ class RigLink(Protocol):
 
     heartbeat_period_s: float
     stale: int  #: measurements of an earlier cycle, dropped
+    foreign_sync: int  #: SYNCs another master sent (see :meth:`HilRigLink._foreign_sync`)
     rig_boot_counter: int | None  #: the rig's boot counter, once it was heard
-    #: ``("heartbeat", state, boot_counter)`` / ``("emcy", code, None)`` not yet taken
+    #: ``("heartbeat", state, boot_counter)`` / ``("emcy", code, None)`` /
+    #: ``("sync", seq, None)`` (another master's) not yet taken
     reports: list[tuple[str, str, int | None]]
 
     def start_cycle(self, n: int) -> None:
@@ -114,12 +116,13 @@ class HilRigLink:
     ):
         self.bus = bus
         self.proto = protocol
-        self.decoder = FrameDecoder(protocol, DAEMON_RX)
+        self.decoder = FrameDecoder(protocol, DAEMON_LISTEN)
         self._on_event = on_event
         self._on_frame = on_frame
         self.boot_counter = boot_counter
         self.heartbeat_period_s = protocol.cycle_time_s(DAEMON_HEARTBEAT)
         self.stale = 0
+        self.foreign_sync = 0
         self.rig_boot_counter: int | None = None
         self.rig_events: Counter[str] = Counter()
         #: ``("heartbeat", state, boot_counter)`` and ``("emcy", code, None)`` heard since the
@@ -192,6 +195,8 @@ class HilRigLink:
             return v
         if name == HEARTBEAT:
             self._rig_heartbeat(v)
+        elif name == SYNC:
+            self._foreign_sync(int(v["seq"]))
         elif name == EMCY:
             code = self._emcy_codes.get(int(v["code"]), f"{int(v['code']):#06x}")
             self.rig_events[f"emcy_{code}"] += 1
@@ -210,6 +215,16 @@ class HilRigLink:
             )
         self.rig_boot_counter = boot
         self.reports.append(("heartbeat", state, boot))
+
+    def _foreign_sync(self, seq: int) -> None:
+        """A SYNC on the daemon's socket: another master's (SocketCAN does not loop our own
+        back); the rig answers both, so an answer to its SYNC can pass for ours. Counted, an
+        event at the 1st, 10th, 100th... (a flood cannot flood the log), reported."""
+        self.foreign_sync += 1
+        n = self.foreign_sync
+        if str(n).rstrip("0") == "1":
+            self._on_event("warning", f"another master's SYNC on the bus (seq {seq}; {n} so far)")
+        self.reports.append(("sync", str(seq), None))
 
     def malformed(self) -> dict[str, int]:
         return dict(self.decoder.malformed)
