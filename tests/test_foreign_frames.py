@@ -44,16 +44,20 @@ def test_a_poll_skips_foreign_frames_to_the_frame_behind_them() -> None:
     rig_raw.shutdown()
 
 
-def test_hil_sim_with_three_foreign_frames_before_every_encoder_misses_nothing() -> None:
+def sim_with(on_encoder, *, armed: bool = True, duration_s: float = 0.3, ramp_at_end=True):
+    """``hil sim``'s loop (the default config, the in-process rig) where, before each ENCODER
+    the rig sends, the frames ``on_encoder(k, proto)`` go on the wire (k counts ENCODERs
+    from 1); the loop's result, the loop and the rig."""
     cfg = load_config(DEFAULT_CONFIG)
     proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
     clock = SimulatedClock()
-    holder: dict[str, InProcessRig] = {}
+    holder: dict[str, object] = {"n": 0}
 
     def tamper(msg: can.Message) -> can.Message:
         rig = holder.get("rig")
         if rig is not None and msg.arbitration_id == proto.ids[ENCODER]:
-            for m in _foreign(proto):
+            holder["n"] += 1
+            for m in on_encoder(holder["n"], proto):
                 rig._rig_raw.send(m)  # on the wire just before this ENCODER
         return msg
 
@@ -64,15 +68,20 @@ def test_hil_sim_with_three_foreign_frames_before_every_encoder_misses_nothing()
             cfg,
             rig,
             clock,
-            duration_s=0.3,
+            duration_s=duration_s,
             protocol=proto,
             answers_synchronously=True,
-            armed=True,
-            ramp_at_end=False,
+            armed=armed,
+            ramp_at_end=ramp_at_end,
         )
         res = loop.run()
     finally:
         rig.shutdown()
+    return res, loop, rig
+
+
+def test_hil_sim_with_three_foreign_frames_before_every_encoder_misses_nothing() -> None:
+    res, _, rig = sim_with(lambda k, proto: _foreign(proto), ramp_at_end=False)
     assert res.state == "finished", res.reason
     assert res.cycles == 300
     assert res.encoder_missing == 0
@@ -87,30 +96,12 @@ def test_an_error_passive_controller_faults_a_running_loop_at_that_cycle() -> No
     did not."""
     from drivers.bus import CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE
 
-    cfg = load_config(DEFAULT_CONFIG)
-    proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
-    clock = SimulatedClock()
-    holder: dict[str, object] = {"n": 0}
+    def error_frame(k: int, proto: Protocol) -> list[can.Message]:
+        passive = CAN_ERR_CRTL_TX_PASSIVE if k == 50 else 0
+        data = bytes([0, passive, 0, 0, 0, 0, 0, 0])
+        return [can.Message(arbitration_id=CAN_ERR_CRTL, is_error_frame=True, dlc=8, data=data)]
 
-    def tamper(msg: can.Message) -> can.Message:
-        rig = holder.get("rig")
-        if rig is not None and msg.arbitration_id == proto.ids[ENCODER]:
-            holder["n"] += 1
-            passive = CAN_ERR_CRTL_TX_PASSIVE if holder["n"] == 50 else 0
-            data = bytes([0, passive, 0, 0, 0, 0, 0, 0])
-            err = can.Message(arbitration_id=CAN_ERR_CRTL, is_error_frame=True, dlc=8, data=data)
-            rig._rig_raw.send(err)
-        return msg
-
-    rig = InProcessRig(cfg, clock, tamper=tamper, protocol=proto)
-    holder["rig"] = rig
-    try:
-        loop = ControlLoop(
-            cfg, rig, clock, duration_s=0.3, protocol=proto, answers_synchronously=True, armed=True
-        )
-        res = loop.run()
-    finally:
-        rig.shutdown()
+    res, _, _ = sim_with(error_frame)
     assert res.state == "fault" and "error-passive" in res.reason, res.reason
     assert res.bus["error_passive"] == 1 and res.bus["error_frames"] >= 50
     assert res.cycles == 50  # the ENCODER of cycle 49 came behind it: FAULT in that cycle

@@ -13,47 +13,23 @@ import math
 
 import can
 
-from drivers.protocol import ENCODER, SYNC, Protocol
-from hil.config import DEFAULT_CONFIG, load_config
-from hil.daemon.inprocess_rig import InProcessRig
-from hil.daemon.loop import ControlLoop
-from hil.daemon.timing import SimulatedClock
+from drivers.protocol import SYNC, Protocol
+from tests.test_foreign_frames import sim_with
 
 
-def _run(at_encoder: set[int], *, armed: bool, duration_s: float = 0.3):
+def _run(at_encoder: set[int], *, armed: bool):
     """``hil sim``'s loop with another master's SYNC on the wire just before the ENCODERs
-    numbered in ``at_encoder`` (1-based); the result, the rig link, the SYNCs sent."""
-    cfg = load_config(DEFAULT_CONFIG)
-    proto = Protocol(cfg.bus.node_id, cfg.bus.id_base)
-    clock = SimulatedClock()
-    holder: dict[str, object] = {"n": 0, "sent": 0}
+    numbered in ``at_encoder``; the result, the rig link, the SYNCs sent."""
+    sent: list[int] = []
 
-    def tamper(msg: can.Message) -> can.Message:
-        rig = holder.get("rig")
-        if rig is not None and msg.arbitration_id == proto.ids[ENCODER]:
-            holder["n"] += 1
-            if holder["n"] in at_encoder:
-                holder["sent"] += 1
-                rig._rig_raw.send(proto.message(SYNC, {"seq": 40000 + holder["n"]}))
-        return msg
+    def second_master(k: int, proto: Protocol) -> list[can.Message]:
+        if k not in at_encoder:
+            return []
+        sent.append(k)
+        return [proto.message(SYNC, {"seq": 40000 + k})]
 
-    rig = InProcessRig(cfg, clock, tamper=tamper, protocol=proto)
-    holder["rig"] = rig
-    try:
-        loop = ControlLoop(
-            cfg,
-            rig,
-            clock,
-            duration_s=duration_s,
-            protocol=proto,
-            answers_synchronously=True,
-            armed=armed,
-            ramp_at_end=False,
-        )
-        res = loop.run()
-    finally:
-        rig.shutdown()
-    return res, loop.rig, holder["sent"]
+    res, loop, _ = sim_with(second_master, armed=armed, ramp_at_end=False)
+    return res, loop.rig, len(sent)
 
 
 def _master_events(res) -> list[str]:
