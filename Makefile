@@ -28,9 +28,10 @@ test-host: $(STAMP)
 test-vcan: $(STAMP)
 	bash scripts/vcan_suite.sh
 
-# The fault-injection suite on vcan (docs/faults.md), not part of `make test` yet: 9-10 min of VM.
+# The fault-injection suite on vcan (docs/faults.md) alone, with its FAULT-ROW lines (`make test`
+# runs it with the rest of tests/vcan in one VM; HIL_VCAN_FAULTS=0 leaves it out there).
 test-faults: $(STAMP)
-	HIL_VCAN_FAULTS=1 bash scripts/vcan_suite.sh -v -s tests/vcan/test_faults_vcan.py
+	bash scripts/vcan_suite.sh -v -s tests/vcan/test_faults_vcan.py
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -6,6 +6,8 @@
 # The pytest exit status is this script's exit status, on both paths.
 # No vcan and no way to get it (no root): fail loudly, unless HIL_ALLOW_NO_VCAN=1.
 # Usage: scripts/vcan_suite.sh [pytest args]   (default: tests/vcan)
+# The fault suite (tests/vcan/test_faults_vcan.py) runs unless HIL_VCAN_FAULTS=0. The VM is killed
+# after HIL_VM_TIMEOUT_S (3600 s): a hang guard, not a budget (a loaded host slows the VM 2-3x).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
@@ -42,11 +44,11 @@ mkdir -p "$ROOT/.vcan-reports"
 REPORTS=$(mktemp -d "$ROOT/.vcan-reports/run.XXXXXX")  # one per run: concurrent runs keep apart
 printf -v QARGS '%q ' "${ARGS[@]}"
 GUEST="modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 && cd $(printf %q "$ROOT") && \
-HIL_IN_VM=1 HIL_VCAN_FAULTS=${HIL_VCAN_FAULTS:-0} HIL_VCAN_REALTIME=${HIL_VCAN_REALTIME:-0} \
+HIL_IN_VM=1 HIL_VCAN_FAULTS=${HIL_VCAN_FAULTS:-1} HIL_VCAN_REALTIME=${HIL_VCAN_REALTIME:-0} \
 HIL_FAULTS_PERIOD_S=${HIL_FAULTS_PERIOD_S:-0.2} PYTHONDONTWRITEBYTECODE=1 $(printf %q "$PYTEST") -q -p no:cacheprovider $QARGS; \
 rc=\$?; echo \$rc > $(printf %q "$REPORTS")/exit_status; exit \$rc"
 echo "vcan suite: kernel $(uname -r) has no CAN; booting $KERNEL in a VM (software emulation)"
-PATH=/opt/vng/bin:$PATH timeout --signal=KILL "${HIL_VM_TIMEOUT_S:-1800}" \
+PATH=/opt/vng/bin:$PATH timeout --signal=KILL "${HIL_VM_TIMEOUT_S:-3600}" \
     vng --disable-kvm -r "$KERNEL" --memory 3G --cpus 2 --rwdir "$REPORTS" -- "$GUEST" </dev/null 2>&1 | cat
 rc=${PIPESTATUS[0]}  # through a pipe: the VM's console reopens our stdout and would truncate a log file
 inner=$(cat "$REPORTS/exit_status" 2>/dev/null || echo "missing")

@@ -34,6 +34,22 @@ def vcan_problem(channel: str = VCAN) -> str | None:
     return None
 
 
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """The fault suite's warm starter (tests/vcan/warm.py) starts now when that suite is
+    selected: its imports, minutes in a loaded VM, overlap the vcan tests before it."""
+    faults = [i for i in session.items if Path(str(i.fspath)).name == "test_faults_vcan.py"]
+    if faults and os.environ.get("HIL_VCAN_FAULTS", "1") != "0" and vcan_problem() is None:
+        from tests.vcan import warm
+
+        warm.start_early(Path(__file__).parents[2])
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    from tests.vcan import warm
+
+    warm.stop_early()
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if Path(str(item.fspath)).is_relative_to(Path(__file__).parent):

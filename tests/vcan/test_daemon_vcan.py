@@ -21,6 +21,7 @@ import yaml
 
 from drivers.protocol import COMMAND, HEARTBEAT, FrameDecoder, Protocol
 from hil.mcapio import LogReader, is_complete
+from tests.vcan.warm import default_stop_signals as _default_stop_signals
 
 pytestmark = pytest.mark.vcan
 
@@ -72,14 +73,6 @@ class Watcher:
 
     def close(self) -> None:
         self.bus.shutdown()
-
-
-def _default_stop_signals() -> None:
-    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
-    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
 
 
 def start_emulator(config: Path, tmp_path: Path, *args: str) -> subprocess.Popen:

@@ -33,7 +33,7 @@ import yaml
 from drivers.protocol import COMMAND, EMCY, ENCODER, HEARTBEAT, SYNC, Protocol
 from hil.mcapio import LogReader, is_complete, recover, recovered_path
 from hil.mcapio.topics import CYCLE, EVENTS
-from tests.vcan import relay
+from tests.vcan import relay, warm
 from tests.vcan.conftest import in_vm
 from tests.vcan.test_daemon_vcan import (
     ROOT,
@@ -48,10 +48,8 @@ from tests.vcan.warm import WarmProcess
 pytestmark = [
     pytest.mark.vcan,
     pytest.mark.skipif(
-        os.environ.get("HIL_VCAN_FAULTS") != "1",
-        reason="the fault-injection suite takes 9-10 min of VM time (T = 200 ms, what a loaded "
-        "VM holds) and 3 of its 24 cases failed in its last run (docs/faults.md, 'State'): "
-        "not in `make test` yet; `make test-faults` (HIL_VCAN_FAULTS=1) runs it",
+        os.environ.get("HIL_VCAN_FAULTS", "1") == "0",
+        reason="HIL_VCAN_FAULTS=0: the fault-injection suite (part of `make test`) was asked off",
     ),
 ]
 
@@ -69,7 +67,6 @@ WATCHDOG_S = 40 * PERIOD_S  # the emulator's command watchdog
 HEARTBEAT_TIMEOUT_S = 2 * MAX_MISSED * PERIOD_S  # a silent rig: the ENCODER rule trips first
 START_S = 600.0
 RELAY = Path(relay.__file__)
-WARM = RELAY.with_name("warm.py")
 PLANT_CONFIG = ROOT / "configs" / "dulf_dc_motor.yaml"
 #: what the relay notes of every frame: the emulator's ENCODER (seq, status), HEARTBEAT and
 #: EMCY as it sent them; every COMMAND (seq, mode, flags) as the emulator received it
@@ -109,7 +106,6 @@ class Bench:
     emu: WarmProcess | None = None
     daemon: WarmProcess | None = None
     emu_stats: list[Path] = field(default_factory=list)
-    last_second_master: Window | None = None
     one_shots: list[WarmProcess] = field(default_factory=list)
 
     @property
@@ -120,13 +116,13 @@ class Bench:
     def actions_path(self) -> Path:
         return self.tmp / "relay-actions.jsonl"
 
-    @property
-    def starter(self) -> Path:
-        return self.tmp / "warm.sock"
+    starter: Path | None = None  #: the warm starter's socket
 
-    def spawn(self, entry: str, *argv: str) -> WarmProcess:
-        """``hil ARGV`` or the emulator, forked from the warm starter (tests/vcan/warm.py)."""
-        return WarmProcess(self.starter, entry, [str(a) for a in argv], self.tmp, ROOT)
+    def spawn(self, entry: str, *argv: str, cgroup: Path | None = None) -> WarmProcess:
+        """``hil ARGV`` or the emulator, forked from the warm starter (tests/vcan/warm.py);
+        ``cgroup``: started inside that cgroup v2 group."""
+        argv = [str(a) for a in argv]
+        return WarmProcess(self.starter, entry, argv, self.tmp, ROOT, cgroup=cgroup)
 
     @property
     def sock(self) -> Path:
@@ -220,8 +216,13 @@ class Bench:
         measurement: in the loaded VM most ENCODERs come late, so the three edges can pass
         before a fresh status shows the fault cleared ("rig fault does not clear after 3
         reset edges"; seen after the rig's watchdog trip). An operator arms again."""
+        assert _ctl(self.sock, cmd="reset")["ok"]
+        self.arm(attempts)
+
+    def arm(self, attempts: int = 4) -> None:
+        """From ready to running; a FAULT while arming (see :meth:`rearm`) is reset and the
+        arm tried again, up to ``attempts`` times."""
         for attempt in range(1, attempts + 1):
-            assert _ctl(self.sock, cmd="reset")["ok"]
             self.wait_state("ready", 120)
             assert _ctl(self.sock, cmd="arm")["ok"]
             end = time.monotonic() + 120
@@ -231,6 +232,7 @@ class Bench:
             if st["state"] == "running":
                 return
             progress(f"arming attempt {attempt} ended in fault: {st['cause']}")
+            assert _ctl(self.sock, cmd="reset")["ok"]
         raise AssertionError(f"not running after {attempts} arming attempts: {st}")
 
     def log(self) -> Path:
@@ -240,9 +242,7 @@ class Bench:
 @pytest.fixture(scope="module")
 def bench(vcan_pair, tmp_path_factory):
     b = Bench(tmp_path_factory.mktemp("faults"), vcan_pair)
-    b.warm = subprocess.Popen(
-        [sys.executable, str(WARM), str(b.starter)], cwd=ROOT, preexec_fn=_default_stop_signals
-    )
+    b.warm, b.starter = warm.starter(b.tmp, ROOT)
     b.relay = subprocess.Popen(
         [sys.executable, str(RELAY), "--a", vcan_pair[0], "--b", vcan_pair[1]]
         + ["--control", str(b.control), "--actions", str(b.actions_path)],
@@ -250,15 +250,17 @@ def bench(vcan_pair, tmp_path_factory):
         text=True,
         preexec_fn=_default_stop_signals,
     )
-    end = time.monotonic() + START_S
+    end = time.monotonic() + 2 * START_S  # the starter's imports: 585 s at host load 11
     try:
         for path, proc in ((b.control, b.relay), (b.starter, b.warm)):
             while not path.exists() and time.monotonic() < end and proc.poll() is None:
                 time.sleep(0.1)
+        end = time.monotonic() + START_S  # each step of the start has its own
         b.set()
         progress("relay and warm starter up")
         b.start_emulator()
         progress("emulator up")
+        end = time.monotonic() + START_S
         b.daemon = b.spawn(
             "hil", "run", b.config("operated"), "--json", "-q", "--ctl-socket", b.sock
         )
@@ -267,8 +269,7 @@ def bench(vcan_pair, tmp_path_factory):
         progress(f"daemon's control socket up (exit {b.daemon.poll()})")
         b.wait_state("ready")
         progress("daemon ready")
-        assert _ctl(b.sock, cmd="arm")["ok"]
-        b.wait_state("running")
+        b.arm()
         progress("daemon running")
         yield b
     finally:
@@ -551,49 +552,10 @@ def test_command_dropped_10_percent_the_rig_holds_its_input(bench) -> None:
     )
 
 
-def test_second_master_sync_is_answered_but_never_taken_for_ours(bench) -> None:
-    """Expected: a second master's SYNC (one per 2 T, its own count) reaches the emulator, whose
-    answers the daemon counts stale (their seq is not the cycle's) unless the low byte
-    happens to equal the cycle's; the daemon keeps running."""
-    second = {
-        "side": "b",
-        "kind": "counter",
-        "id": IDS[SYNC],
-        "rate_hz": 0.5 / PERIOD_S,
-        "start": 40000,
-    }
-    w = window(bench, 40, inject=[second])
-    foreign = len([a for a in w.actions if a["action"] == "inject"])
-    assert foreign > 5
-    assert delta(w, "stale_encoder") >= foreign - 2  # the window's edges
-    assert all(c["state"] == "running" for c in w.cyc)
-    bench.last_second_master = w
-    row(
-        "second master's SYNC",
-        f"{foreign} SYNCs, one per 2 T",
-        "not detected (xfail)",
-        "- (no fault)",
-        "measurements taken from its answers when seq collides",
-        "-",
-    )
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="the daemon does not detect another master's SYNC: "
-    "its receive filters (DAEMON_RX) leave SYNC out; an answer to a foreign "
-    "SYNC whose low seq byte matches the cycle's is taken as the measurement",
-)
-def test_second_master_sync_is_detected(bench) -> None:
-    w = bench.last_second_master
-    first = w.cyc[0]["seq"]
-    assert any("master" in m for m in events_between(bench.log(), first))
-
-
-def fault_case(b: Bench, rules, causes: tuple[str, ...], *, act=None) -> dict:
+def fault_case(b: Bench, rules, causes: tuple[str, ...], *, act=None, inject=()) -> dict:
     """A rule that must FAULT the daemon: when, why, and when the emulator's input was 0."""
     t0 = time.monotonic_ns()
-    b.set(rules)
+    b.set(rules, inject)
     if act is not None:
         act()
     st = b.wait_state("fault", 120)
@@ -632,6 +594,41 @@ def test_encoder_delayed_two_periods_faults_after_max_missed(bench) -> None:
         "-",
     )
     bench.rearm()
+
+
+def test_second_master_sync_is_detected_and_faults(bench) -> None:
+    """Expected: a second master on the bus (the relay's SYNC on both sides, one per 2 T, its
+    own count from 40000) reaches the daemon's socket, which SocketCAN never gives its own
+    frames: counted ``foreign_sync``, an event, FAULT at the first one (that cycle's COMMAND
+    is mode 0). Before this rule an answer to its SYNC whose low seq byte matched the
+    cycle's was taken for the measurement."""
+    second = {"side": "both", "kind": "counter", "id": IDS[SYNC], "rate_hz": 0.5 / PERIOD_S}
+    second["start"] = 40000
+    before = bench.status()["stats"]["foreign_sync"]
+    f = fault_case(bench, [], ("another master",), inject=[second])
+    injected = [a for a in f["acts"] if a["action"] == "inject" and a["dir"] == "toa"]
+    first = injected[0]
+    first_seq = int.from_bytes(bytes(first["data"][:2]), "little")
+    assert f"seq {first_seq}" in f["st"]["cause"], (f["st"]["cause"], first_seq)
+    assert bench.status()["stats"]["foreign_sync"] - before == len(injected)
+    onset = unwrap_cycle(first["t_ns"], f["cyc"])  # the cycle running when it came
+    assert f["zero"] == f["fault"] and f["fault"] - onset <= 1
+    events = events_between(bench.log(), f["onset"])
+    assert any(f"another master's SYNC on the bus (seq {first_seq}; 1 so far)" in m for m in events)
+    row(
+        "second master's SYNC",
+        f"{len(injected)} SYNCs, one per 2 T",
+        f["fault"] - onset + 1,
+        f["zero"] - onset + 1,
+        "none",
+        "-",
+    )
+    bench.rearm()
+
+
+def unwrap_cycle(t_ns: int, cyc: list[dict]) -> int:
+    """The cycle whose SYNC went last before ``t_ns``."""
+    return [c["seq"] for c in cyc if c["t_sync_ns"] <= t_ns][-1]
 
 
 def test_command_dropped_all_the_rig_watchdog_trips_and_the_daemon_faults(bench) -> None:
@@ -713,27 +710,35 @@ def test_emulator_killed_then_restarted_the_new_boot_counter_is_seen(bench) -> N
     row("emulator restarted", "boot counter + 1", "at its HEARTBEAT (event)", "-", "none", "-")
 
 
-def test_daemon_sigstop_200ms_skips_deadlines_without_catch_up(bench) -> None:
+#: how long the daemon is stopped: 200 ms, the issue's figure for a 1 kHz loop (200 periods),
+#: but at least 5 periods: at T = 200 ms a 200 ms stop is one period, which a sleeping loop
+#: absorbs without skipping a deadline (the last run's case found no jump to judge: its
+#: max() was the window's first record, with nothing before it)
+SIGSTOP_S = max(0.2, 5 * PERIOD_S)
+
+
+def test_daemon_sigstop_skips_deadlines_without_catch_up(bench) -> None:
     """Expected: the stopped daemon skips the deadlines it slept through (an overrun event, SYNC's
-    seq jumps, counted toward the missed limit, 10 < 20: no FAULT), the rig's 1 s watchdog
+    seq jumps, counted toward the missed limit, 5 < 20: no FAULT), the rig's watchdog (40 T)
     does not trip."""
     t0 = time.monotonic_ns()
     bench.daemon.send_signal(signal.SIGSTOP)
-    time.sleep(0.2)
+    time.sleep(SIGSTOP_S)
     bench.daemon.send_signal(signal.SIGCONT)
     t_cont = time.monotonic_ns()
-    bench.wait_cycles(50)
+    bench.wait_cycles(20)
     t1 = time.monotonic_ns()
     cyc = cycles_between(bench.log(), t0 - round(3 * PERIOD_S * 1e9), t1)
     jump = max(cyc, key=lambda c: c["skipped_cycles"])
     stopped_periods = (t_cont - t0) / (PERIOD_S * 1e9)
-    assert 0.2 / PERIOD_S - 2 <= jump["skipped_cycles"] <= stopped_periods + 2, jump
+    assert SIGSTOP_S / PERIOD_S - 2 <= jump["skipped_cycles"] <= stopped_periods + 2, jump
     prev = next(c for c in reversed(cyc) if c["seq"] < jump["seq"])
-    assert jump["seq"] - prev["seq"] == jump["skipped_cycles"] + 1
+    assert jump["seq"] - prev["seq"] == jump["skipped_cycles"] + 1  # no catch-up: a jump
+    assert any("overrun" in m for m in events_between(bench.log(), prev["seq"]))
     assert all(c["state"] == "running" for c in cyc)
     assert not of(bench.actions(t0, t1), "tap", "b2a", EMCY)
     row(
-        "daemon SIGSTOP 200 ms",
+        f"daemon SIGSTOP {SIGSTOP_S * 1e3:.0f} ms",
         "SIGSTOP, SIGCONT",
         f"{jump['skipped_cycles']} skipped (event)",
         "- (no fault)",
@@ -749,13 +754,13 @@ def test_wall_clock_stepped_an_hour_only_the_log_stamps_notice(bench) -> None:
     assert in_vm()  # never on a host
     t0 = time.monotonic_ns()
     before = bench.status()["stats"]
-    bench.wait_cycles(20)
+    bench.wait_cycles(10)
     subprocess.run(["date", "-s", "+1 hour"], check=True, capture_output=True)
     try:
-        bench.wait_cycles(50)
+        bench.wait_cycles(25)
     finally:
         subprocess.run(["date", "-s", "-1 hour"], check=True, capture_output=True)
-    bench.wait_cycles(20)
+    bench.wait_cycles(10)
     t1 = time.monotonic_ns()
     after = bench.status()["stats"]
     time.sleep(0.6)
@@ -798,11 +803,12 @@ def test_daemon_sigterm_stops_through_the_ramp_exit_0(bench) -> None:
 # ---- one-shot daemons: cases that end the daemon ----------------------------------------
 
 
-def one_shot(b: Bench, cfg: Path) -> tuple[WarmProcess, int]:
+def one_shot(b: Bench, cfg: Path, cgroup: Path | None = None) -> tuple[WarmProcess, int]:
     """``hil run --arm`` until it is running (a COMMAND with enable on vcan0)."""
     watcher = Watcher(b.channels[0], COMMAND)
     t_start = time.monotonic_ns()  # the run's COMMANDs are noted from here
-    proc = b.spawn("hil", "run", cfg, "--json", "-q", "--arm", "--duration", "600")
+    argv = ("run", cfg, "--json", "-q", "--arm", "--duration", "600")
+    proc = b.spawn("hil", *argv, cgroup=cgroup)
     b.one_shots.append(proc)
     try:
         watcher.wait(COMMAND, lambda v: int(v["enable"]) == 1)
@@ -832,37 +838,34 @@ def children(pid: int) -> list[int]:
     return [int(x) for x in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
 
 
-@pytest.mark.parametrize(
-    "how",
-    [
-        "SIGKILL",
-        pytest.param(
-            "OOM kill",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="in the VM the daemon moved into a cgroup with memory.max 8 MB was "
-                "still running 120 s later (undiagnosed: the memory controller's set-up)",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("how", ["SIGKILL", "OOM kill"])
 def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(bench, how) -> None:
     """Expected: no mode 0 from a killed daemon: the emulator's watchdog (40 T) trips and
     zeroes its input; the writer sees its parent gone and finishes a valid log (only the
-    last cycles never handed to it are lost). An OOM kill is the kernel's SIGKILL: a cgroup
-    whose memory.max is below the daemon's use."""
-    cgroup = None if how == "SIGKILL" else oom_cgroup()
+    last cycles never handed to it are lost). An OOM kill is the kernel's SIGKILL: the
+    daemon started inside a cgroup v2 group (all it allocates is charged there; a process
+    moved in later keeps its charges where they were, so the last run's daemon, moved in
+    with memory.max 8 MB, used almost nothing there and ran on), its writer moved out, then
+    memory.max set to 1 MiB, far below the group's use, most of it anonymous (no swap in the
+    VM): the kernel's OOM killer kills it (memory.events oom_kill)."""
+    cgroup = None if how == "SIGKILL" else oom_cgroup(how)
     cfg = bench.config(f"killed-{how.split()[0].lower()}")
-    proc, t_run = one_shot(bench, cfg)
+    proc, t_run = one_shot(bench, cfg, cgroup)
     writer = children(proc.pid)
     t_kill = time.monotonic_ns()
     if cgroup is None:
         proc.kill()
     else:
-        (cgroup / "cgroup.procs").write_text(str(proc.pid))  # the daemon alone, not its writer
-        (cgroup / "memory.max").write_text(str(8 << 20))  # below its use: the OOM killer
+        for w in writer:  # the daemon alone is the OOM killer's choice
+            Path("/sys/fs/cgroup/cgroup.procs").write_text(str(w))
+        use = int((cgroup / "memory.current").read_text())
+        assert use > 4 << 20, use  # its anonymous memory alone: no reclaim gets it to 1 MiB
+        (cgroup / "memory.max").write_text(str(1 << 20))
     rc, out, _ = finish(proc, 120)
     assert rc == -signal.SIGKILL
+    if cgroup is not None:
+        events = dict(ln.split() for ln in (cgroup / "memory.events").read_text().splitlines())
+        assert int(events["oom_kill"]) >= 1, events
     last_cmd = last_command_before(bench, t_run, time.monotonic_ns())
     t_trip = rig_zeroed_after(bench, t_kill)
     zero_cycles = round((t_trip - t_kill) / (PERIOD_S * 1e9))
@@ -878,7 +881,7 @@ def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(b
     assert 0 <= lost <= 1.0 / PERIOD_S
     row(
         f"daemon {how}",
-        how,
+        how if cgroup is None else f"memory.max 1 MiB < its {use / 2**20:.0f} MiB",
         "the rig's watchdog",
         zero_cycles,
         f"{lost} cycles (log {'complete' if complete else 'recovered'})",
@@ -886,9 +889,9 @@ def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(b
     )
 
 
-def oom_cgroup() -> Path:
-    """A cgroup v2 group with the memory controller (cgroup2 mounted if it is not): a
-    process moved into it and its memory.max set below its use is OOM-killed by the kernel."""
+def oom_cgroup(name: str) -> Path:
+    """A cgroup v2 group with the memory controller (cgroup2 mounted if it is not), no limit
+    yet: a process started in it and its memory.max set below its use is OOM-killed."""
     if not in_vm():
         pytest.skip("an OOM kill through a cgroup: inside the VM only")
     root = Path("/sys/fs/cgroup")
@@ -897,8 +900,9 @@ def oom_cgroup() -> Path:
     if "memory" not in (root / "cgroup.controllers").read_text().split():
         pytest.skip("no cgroup v2 memory controller in this kernel")
     (root / "cgroup.subtree_control").write_text("+memory")
-    cg = root / "hil-faults-oom"
+    cg = root / f"hil-faults-{name.split()[0].lower()}"
     cg.mkdir(exist_ok=True)
+    (cg / "memory.max").write_text("max")
     return cg
 
 
@@ -929,7 +933,7 @@ def test_writer_killed_the_daemon_faults_within_a_second_exit_1(bench) -> None:
     cmds = [command_of(a) for a in of(bench.actions(t_run), "tap", "a2b", COMMAND)]
     at_kill = last_command_before(bench, t_run, t_kill)
     zero = next(c for c in cmds if c[0] > at_kill and (c[1] == 0 or c[2] == 0))[0]
-    assert zero - at_kill <= 1.0 / PERIOD_S + 2
+    assert cycles_run(cmds, at_kill, zero) <= 1.0 / PERIOD_S + 2  # checked once a second
     recover(s["log"])
     seqs = [c["seq"] for c in LogReader(recovered_path(s["log"])).records(CYCLE)]
     assert is_complete(recovered_path(s["log"])) and seqs
@@ -937,11 +941,30 @@ def test_writer_killed_the_daemon_faults_within_a_second_exit_1(bench) -> None:
     row(
         "log writer killed",
         "SIGKILL of the writer",
-        zero - at_kill,
-        zero - at_kill,
+        cycles_run(cmds, at_kill, zero),
+        cycles_run(cmds, at_kill, zero),
         f"{lost} cycles after its last flush",
         1,
     )
+
+
+def cycles_run(cmds: list[tuple[int, int, int]], after: int, upto: int) -> int:
+    """Cycles the daemon ran after COMMAND seq ``after`` up to ``upto`` (seq jumps over
+    skipped deadlines are not cycles run), from the COMMANDs the emulator was given."""
+    return len({c[0] for c in cmds if after < c[0] <= upto})
+
+
+def fault_in_log(path: str | Path) -> tuple[int, str]:
+    """(the seq of the last cycle before the first FAULT, the event's message), in file order."""
+    seq = None
+    for m in LogReader(Path(path)).messages([CYCLE, EVENTS]):
+        rec = m.record()
+        if m.topic == CYCLE:
+            seq = rec["seq"]
+        elif "-> fault" in rec["message"]:
+            assert seq is not None, rec
+            return seq, rec["message"]
+    raise AssertionError(f"no FAULT event in {path}")
 
 
 def mount_tmpfs(where: Path, size_mb: int, *opts: str) -> None:
@@ -968,17 +991,20 @@ def test_disk_filling_the_daemon_faults_before_it_is_full_exit_1(bench) -> None:
         s = json.loads(out)
         assert s["state"] == "fault" and "disk" in s["reason"] and s["log_complete"], s
         at_fill = last_command_before(bench, t_run, t_fill)
-        cyc = list(LogReader(s["log"]).records(CYCLE))
-        fault_seq = next(c["seq"] for c in cyc if c["state"] == "fault")
-        events = [r["message"] for r in LogReader(s["log"]).records(EVENTS)]
-        assert any("nearly full" in m for m in events)
-        assert cyc[-1]["command_mode"] == 0
-        assert fault_seq - at_fill <= 1.0 / PERIOD_S + 2
+        cmds = [command_of(a) for a in of(bench.actions(t_run), "tap", "a2b", COMMAND)]
+        zero = next(c for c in cmds if c[0] >= at_fill and (c[1] == 0 or c[2] == 0))[0]
+        fault_seq, why = fault_in_log(s["log"])
+        assert "nearly full" in why, why
+        # the FAULT came between cycles (the once-a-second check): a one-shot run ends there,
+        # its stop sending mode 0 for the last SYNC (docs/daemon.md, "Stop"): that cycle's
+        assert zero == fault_seq
+        detected = cycles_run(cmds, at_fill, zero)
+        assert detected <= 1.0 / PERIOD_S + 2
         row(
             "disk nearly full",
             "6 MB written by another, 14 MB left",
-            fault_seq - at_fill,
-            fault_seq - at_fill,
+            detected,
+            detected,
             "none (log complete)",
             1,
         )

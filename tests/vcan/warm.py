@@ -9,7 +9,9 @@ log writer it starts is a fresh ``python -P`` as always), so what the cases obse
 real process; only the imports are paid once.
 
 ``python tests/vcan/warm.py SOCKET``: requests are JSON lines on a Unix stream socket:
-``{"argv": [...], "entry": "hil" | "emulator", "out": FILE, "err": FILE}`` -> ``{"pid": N}``;
+``{"argv": [...], "entry": "hil" | "emulator", "out": FILE, "err": FILE}`` -> ``{"pid": N}``
+(``"cgroup": DIR``: the child enters that cgroup v2 group first, so that all it allocates is
+charged there: the OOM case);
 ``{"status": N}`` -> ``{"rc": int | null}`` (negative: killed by that signal).
 """
 
@@ -20,7 +22,9 @@ import json
 import os
 import signal
 import socket
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -52,6 +56,8 @@ def _child(req: dict) -> None:
     rc = 1
     try:
         os.setsid()  # a group of its own: a signal to the starter's group never reaches it
+        if req.get("cgroup"):
+            Path(req["cgroup"], "cgroup.procs").write_text(str(os.getpid()))
         for fd, name in ((1, "out"), (2, "err")):
             f = os.open(req[name], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
             os.dup2(f, fd)
@@ -113,6 +119,48 @@ def serve(path: str) -> None:
             conn.sendall(json.dumps(reply).encode() + b"\n")
 
 
+#: the starter started at collection (tests/vcan/conftest.py), so that its imports (minutes
+#: in a loaded VM) overlap the vcan tests that run before the fault suite
+_EARLY: list[tuple[subprocess.Popen, Path]] = []
+
+
+def default_stop_signals() -> None:
+    """In a child before exec: SIGINT/SIGTERM at their defaults, unblocked (a suite run in the
+    background, ``make test &`` or nohup, ignores SIGINT, and exec keeps SIG_IGN)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
+def launch(sock: Path, cwd: Path) -> subprocess.Popen:
+    """A starter serving on ``sock`` (it exists once the imports are done)."""
+    cmd = [sys.executable, __file__, str(sock)]
+    return subprocess.Popen(cmd, cwd=cwd, preexec_fn=default_stop_signals)
+
+
+def start_early(cwd: Path) -> None:
+    """Start the suite's starter now, in a folder of its own (taken by :func:`starter`)."""
+    if not _EARLY:
+        sock = Path(tempfile.mkdtemp(prefix="hil-warm-")) / "warm.sock"
+        _EARLY.append((launch(sock, cwd), sock))
+
+
+def starter(folder: Path, cwd: Path) -> tuple[subprocess.Popen, Path]:
+    """The early starter if there is one (once), else one started now on ``folder``."""
+    if _EARLY:
+        return _EARLY.pop()
+    sock = folder / "warm.sock"
+    return launch(sock, cwd), sock
+
+
+def stop_early() -> None:
+    """An early starter nobody took (the fault suite did not run): stopped."""
+    while _EARLY:
+        proc, _ = _EARLY.pop()
+        proc.kill()
+        proc.wait()
+
+
 def request(path: str | Path, req: dict, timeout_s: float = 60.0) -> dict:
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout_s)
@@ -124,12 +172,20 @@ def request(path: str | Path, req: dict, timeout_s: float = 60.0) -> dict:
 class WarmProcess:
     """A forked child of the starter, with the parts of subprocess.Popen the suite uses."""
 
-    def __init__(self, starter: str | Path, entry: str, argv: list[str], folder: Path, cwd: Path):
+    def __init__(
+        self,
+        starter: str | Path,
+        entry: str,
+        argv: list[str],
+        folder: Path,
+        cwd: Path,
+        cgroup: Path | None = None,
+    ):
         self.starter = starter
         n = len(list(folder.glob("warm-*.out")))
         self.out_path, self.err_path = folder / f"warm-{n}.out", folder / f"warm-{n}.err"
         req = {"entry": entry, "argv": argv, "out": str(self.out_path)}
-        req.update(err=str(self.err_path), cwd=str(cwd))
+        req.update(err=str(self.err_path), cwd=str(cwd), cgroup=str(cgroup or ""))
         self.pid = request(starter, req)["pid"]
         self.returncode: int | None = None
 
