@@ -219,6 +219,16 @@ class Bench:
         assert _ctl(self.sock, cmd="reset")["ok"]
         self.arm(attempts)
 
+    def running(self) -> None:
+        """A case starts from running: a FAULT the last one left (the VM's own lateness on a
+        loaded host can make 21 ENCODERs in a row late) is reset and re-armed, and said."""
+        st = self.status()
+        if st["state"] != "running":
+            progress(
+                f"not running at the start of a case ({st['state']}: {st.get('cause')}): re-armed"
+            )
+            self.rearm()
+
     def arm(self, attempts: int = 4) -> None:
         """From ready to running; a FAULT while arming (see :meth:`rearm`) is reset and the
         arm tried again, up to ``attempts`` times."""
@@ -365,6 +375,7 @@ def counted(w: Window, key: str) -> int:
 
 def window(b: Bench, cycles: int, rules=(), inject=()) -> Window:
     """The rules on for ``cycles`` cycles, then 0.5 s clean; the cycles and actions of it."""
+    b.running()
     before = b.status()["stats"]
     t0 = time.monotonic_ns()
     c0 = b.set(rules, inject)["counts"]
@@ -554,6 +565,7 @@ def test_command_dropped_10_percent_the_rig_holds_its_input(bench) -> None:
 
 def fault_case(b: Bench, rules, causes: tuple[str, ...], *, act=None, inject=()) -> dict:
     """A rule that must FAULT the daemon: when, why, and when the emulator's input was 0."""
+    b.running()
     t0 = time.monotonic_ns()
     b.set(rules, inject)
     if act is not None:
@@ -612,14 +624,15 @@ def test_second_master_sync_is_detected_and_faults(bench) -> None:
     assert f"seq {first_seq}" in f["st"]["cause"], (f["st"]["cause"], first_seq)
     assert bench.status()["stats"]["foreign_sync"] - before == len(injected)
     onset = unwrap_cycle(first["t_ns"], f["cyc"])  # the cycle running when it came
-    assert f["zero"] == f["fault"] and f["fault"] - onset <= 1
+    ran = len([c for c in f["cyc"] if onset < c["seq"] <= f["fault"]])  # not seq jumps
+    assert f["zero"] == f["fault"] and ran <= 1, (f["zero"], f["fault"], onset)
     events = events_between(bench.log(), f["onset"])
     assert any(f"another master's SYNC on the bus (seq {first_seq}; 1 so far)" in m for m in events)
     row(
         "second master's SYNC",
         f"{len(injected)} SYNCs, one per 2 T",
-        f["fault"] - onset + 1,
-        f["zero"] - onset + 1,
+        ran + 1,
+        ran + 1,
         "none",
         "-",
     )
@@ -684,6 +697,7 @@ def test_emulator_killed_then_restarted_the_new_boot_counter_is_seen(bench) -> N
     """Expected: SIGKILL: FAULT at the 21st cycle without ENCODER (the rig's input is its own
     affair: a dead drive); a restarted emulator boots with the counter + 1, and the daemon
     logs the reboot (boot counter a -> a+1), reset and re-armed against it."""
+    bench.running()
     t0 = time.monotonic_ns()
     bench.emu.kill()
     bench.emu.wait()
@@ -721,6 +735,7 @@ def test_daemon_sigstop_skips_deadlines_without_catch_up(bench) -> None:
     """Expected: the stopped daemon skips the deadlines it slept through (an overrun event, SYNC's
     seq jumps, counted toward the missed limit, 5 < 20: no FAULT), the rig's watchdog (40 T)
     does not trip."""
+    bench.running()
     t0 = time.monotonic_ns()
     bench.daemon.send_signal(signal.SIGSTOP)
     time.sleep(SIGSTOP_S)
