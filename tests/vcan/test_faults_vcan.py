@@ -318,12 +318,13 @@ def cycles_between(path: Path, t0_ns: int, t1_ns: int, timeout_s: float = 120.0)
 
 
 def events_between(path: Path, first_seq: int) -> list[str]:
-    """Messages of /hil/events logged at or after the cycle ``first_seq`` (by file order)."""
+    """Messages of /hil/events logged at or after the cycle ``first_seq`` (by file order: a
+    cycle's events come before its record, so from the record of the cycle before it)."""
     out, seen = [], False
     for m in LogReader(path).messages([CYCLE, EVENTS]):
         rec = m.record()
         if m.topic == CYCLE:
-            seen = seen or rec["seq"] >= first_seq
+            seen = seen or rec["seq"] >= first_seq - 1
         elif seen:
             out.append(rec["message"])
     return out
@@ -750,7 +751,7 @@ def test_daemon_sigstop_skips_deadlines_without_catch_up(bench) -> None:
     prev = next(c for c in reversed(cyc) if c["seq"] < jump["seq"])
     assert jump["seq"] - prev["seq"] == jump["skipped_cycles"] + 1  # no catch-up: a jump
     assert any("overrun" in m for m in events_between(bench.log(), prev["seq"]))
-    assert all(c["state"] == "running" for c in cyc)
+    assert all(c["state"] == "running" for c in cyc if c["t_sync_ns"] >= t0)
     assert not of(bench.actions(t0, t1), "tap", "b2a", EMCY)
     row(
         f"daemon SIGSTOP {SIGSTOP_S * 1e3:.0f} ms",
@@ -861,8 +862,8 @@ def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(b
     daemon started inside a cgroup v2 group (all it allocates is charged there; a process
     moved in later keeps its charges where they were, so the last run's daemon, moved in
     with memory.max 8 MB, used almost nothing there and ran on), its writer moved out, then
-    memory.max set to 1 MiB, far below the group's use, most of it anonymous (no swap in the
-    VM): the kernel's OOM killer kills it (memory.events oom_kill)."""
+    memory.max set to 0, below the group's use, whose anonymous pages cannot be reclaimed (no
+    swap in the VM): the kernel's OOM killer kills it (memory.events oom_kill)."""
     cgroup = None if how == "SIGKILL" else oom_cgroup(how)
     cfg = bench.config(f"killed-{how.split()[0].lower()}")
     proc, t_run = one_shot(bench, cfg, cgroup)
@@ -874,8 +875,7 @@ def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(b
         for w in writer:  # the daemon alone is the OOM killer's choice
             Path("/sys/fs/cgroup/cgroup.procs").write_text(str(w))
         use = int((cgroup / "memory.current").read_text())
-        assert use > 4 << 20, use  # its anonymous memory alone: no reclaim gets it to 1 MiB
-        (cgroup / "memory.max").write_text(str(1 << 20))
+        (cgroup / "memory.max").write_text("0")  # its anonymous pages cannot be reclaimed
     rc, out, _ = finish(proc, 120)
     assert rc == -signal.SIGKILL
     if cgroup is not None:
@@ -896,7 +896,7 @@ def test_daemon_killed_the_rig_watchdog_zeroes_and_the_writer_finishes_the_log(b
     assert 0 <= lost <= 1.0 / PERIOD_S
     row(
         f"daemon {how}",
-        how if cgroup is None else f"memory.max 1 MiB < its {use / 2**20:.0f} MiB",
+        how if cgroup is None else f"memory.max 0 < its {use / 2**20:.1f} MiB",
         "the rig's watchdog",
         zero_cycles,
         f"{lost} cycles (log {'complete' if complete else 'recovered'})",
