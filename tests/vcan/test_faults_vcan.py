@@ -951,8 +951,10 @@ def test_writer_killed_the_daemon_faults_within_a_second_exit_1(bench) -> None:
     assert cycles_run(cmds, at_kill, zero) <= 1.0 / PERIOD_S + 2  # checked once a second
     recover(s["log"])
     seqs = [c["seq"] for c in LogReader(recovered_path(s["log"])).records(CYCLE)]
-    assert is_complete(recovered_path(s["log"])) and seqs
-    lost = cmds[-1][0] - seqs[-1]
+    # the writer runs behind the loop in a loaded VM: killed 1 s into the run, it may not have
+    # flushed one cycle yet (seen at load 4): then every cycle of the run is lost
+    assert is_complete(recovered_path(s["log"]))
+    lost = cmds[-1][0] - (seqs[-1] if seqs else cmds[0][0] - 1)
     row(
         "log writer killed",
         "SIGKILL of the writer",
