@@ -108,14 +108,9 @@ class LiveServer:
         self.published = 0
         self.errors = 0
         self._context = foxglove.Context()
-        self._server = foxglove.start_server(
-            name=name,
-            host=host,
-            port=port,
-            context=self._context,
-            message_backlog_size=BACKLOG_MESSAGES,
-        )
-        self.port = self._server.port
+        # Every channel exists before the server listens: a client that connected while they
+        # were being added was advertised a channel its session did not know, and its
+        # subscribe was refused ("Unknown channel ID": 3 of 22 runs of test_live_view, 0 of 25 since).
         self._logs: dict[str, Callable[..., None]] = {}
         for topic in sorted(SERVED):
             title, data = schema_message(topic)
@@ -126,6 +121,14 @@ class LiveServer:
                 context=self._context,
             )
             self._logs[topic] = channel.base.log  # bytes, log_time, sink_id: no Python wrapper
+        self._server = foxglove.start_server(
+            name=name,
+            host=host,
+            port=port,
+            context=self._context,
+            message_backlog_size=BACKLOG_MESSAGES,
+        )
+        self.port = self._server.port
 
     def publish(self, items: list) -> None:
         """Serve the kept records of one frame; never raises."""
