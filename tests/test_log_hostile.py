@@ -299,8 +299,10 @@ def test_records_dropped_behind_a_stalled_writer_fail_the_run(tmp_path: Path) ->
 def test_killing_the_writer_mid_run_fails_the_run(tmp_path: Path, sig: signal.Signals) -> None:
     """The writer killed alone mid-run (SIGTERM: it finishes the file after its 3 s grace and
     exits): records put after are lost, the loop sees the writer dead (checked once a
-    second) and FAULTs, and `hil sim` says so and exits 1."""
-    proc = _start_sim(tmp_path, 40.0)
+    second) and FAULTs, and `hil sim` says so and exits 1. The run is long enough to outlast
+    the grace: hil sim runs ~10x real time here, so 40 s of run time (~4 s of wall time)
+    ended inside the grace in 5 of 8 runs at load 1, the log complete, nothing lost, status 0."""
+    proc = _start_sim(tmp_path, 400.0)  # the FAULT ends it ~1 s after the writer exits
     writer = _writer_of(proc, tmp_path / "logs")
     os.kill(writer, sig)  # the writer sets SIGTERM's disposition itself (finish, then exit)
     out, err = proc.communicate(timeout=180)
