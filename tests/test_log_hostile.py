@@ -162,6 +162,30 @@ def test_one_corrupted_chunk_in_a_finished_log_is_skipped_and_reported(
     assert len(mcapio.read_records(out, "/hil/cycle")) == 360
 
 
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_one_corrupted_chunk_in_an_unfinished_log_is_skipped_and_the_walk_goes_on(
+    tmp_path: Path, compression: str
+) -> None:
+    """No summary to index (a killed run): the record walk meets the damaged chunk, its CRC
+    or decompression fails, and the six chunks after it are still read (issue 13: readers
+    stopped at the first bad chunk)."""
+    path = _chunked_log(tmp_path / "w.mcap", compression, finish=False)
+    off, n = _chunk_offsets(path)[3]  # the fourth of 10 chunks of 40: seq 120..159
+    data = bytearray(path.read_bytes())
+    mid = off + n // 2
+    data[mid : mid + 16] = bytes(b ^ 0xA5 for b in data[mid : mid + 16])
+    path.write_bytes(bytes(data))
+    assert not mcapio.is_complete(path)
+    report = mcapio.SalvageReport(str(path))
+    n = sum(1 for m in salvage(path, report) if type(m).__name__ == "Message")
+    assert n == 360 and report.chunks_bad == 1 and report.chunks_ok == 9
+    assert not report.indexed
+    assert [r["seq"] for r in mcapio.read_records(path, "/hil/cycle")] == [
+        *range(120),
+        *range(160, 400),
+    ]
+
+
 def test_a_bad_chunk_length_in_a_finished_log_uses_the_chunk_index(tmp_path: Path) -> None:
     path = _chunked_log(tmp_path / "l.mcap")
     off, _ = _chunk_offsets(path)[2]
