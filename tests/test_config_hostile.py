@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.config import parse_config
+from hil.config import MAX_YAML_DEPTH, load_yaml, parse_config
 from hil.schema import ConfigError
 
 LIMIT_AS = 1 << 30
@@ -135,16 +135,33 @@ def test_nul_bytes_are_a_config_error(tmp_path: Path) -> None:
 
 
 def test_deeply_nested_yaml_is_a_config_error(tmp_path: Path) -> None:
+    """Refused by the loader's depth bound, by its words: "nest" alone matched this test's
+    own tmp folder name, so the test passed with the bound removed (RecursionError caught)."""
     depth = 100_000
     p = _write(tmp_path, "name: " + "[" * depth + "]" * depth + "\n")
-    _assert_config_error(_check(p), str(p), "nest")
+    _assert_config_error(_check(p), str(p), f"nests collections more than {MAX_YAML_DEPTH} deep")
 
 
 def test_deeply_nested_block_mappings_are_a_config_error(tmp_path: Path) -> None:
-    depth = 2000
+    """40 levels of block mappings (1 015 bytes; the 2000 levels this test had were 2.0 MB, so the
+    size limit refused them before any nesting was read)."""
+    depth = 40
     text = "".join(" " * i + f"k{i}:\n" for i in range(depth)) + " " * depth + "v: 1\n"
+    assert len(text) < 1 << 20
     p = _write(tmp_path, text)
-    _assert_config_error(_check(p), str(p))
+    _assert_config_error(_check(p), str(p), "nests collections")
+
+
+def test_nesting_at_the_depth_bound_loads_and_one_more_level_is_refused() -> None:
+    """The top mapping is level 1, the key and the outer list level 2: k brackets nest
+    k + 1 levels. At the bound the text loads; one level more is refused."""
+    k = MAX_YAML_DEPTH - 1
+    nested: list = []
+    for _ in range(k - 1):
+        nested = [nested]
+    assert load_yaml("name: " + "[" * k + "]" * k + "\n") == {"name": nested}
+    with pytest.raises(ConfigError, match=f"more than {MAX_YAML_DEPTH} deep"):
+        load_yaml("name: " + "[" * (k + 1) + "]" * (k + 1) + "\n")
 
 
 def test_a_400_digit_integer_for_a_float_key_is_a_config_error(tmp_path: Path) -> None:
