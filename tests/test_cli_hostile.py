@@ -3,6 +3,8 @@
 Strict JSON (no NaN/Infinity tokens: non-finite values are null), impossible arguments
 refused up front with status 2 and a message naming the option, a design whose result is
 not finite an error rather than a silent NaN, and bounded work for --order and --memory.
+Output paths that cannot be written (a folder, a file in the path) are a config error naming
+the option (status 2), as the log folder is (tests/test_log_hostile.py).
 """
 
 from __future__ import annotations
@@ -189,3 +191,59 @@ def test_model_info_beyond_the_config_bounds_is_a_config_error(model) -> None:
     chain = chain_from_params(replace(cfg.rig.model, **model), cfg.rig.drive)
     with pytest.raises(ConfigError, match="rig.model"):
         model_info(chain)
+
+
+# ---- output paths that cannot be written ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory) -> Path:
+    """A real 0.2 s `hil sim` log, for the commands that read one."""
+    from hil.cli import main
+
+    d = tmp_path_factory.mktemp("log")
+    assert main(["sim", "--duration", "0.2", "-q", "--log-dir", str(d)]) == 0
+    (log,) = d.glob("*.mcap")
+    return log
+
+
+IDENTIFY = ["identify", "dulf_dc_motor", "--excite", "step", "--sim", "--no-log", "-q"]
+UNWRITABLE = [
+    (["dbc", "-o", "{dir}"], "-o"),
+    (["dbc", "-o", "{file}/x.dbc"], "-o"),
+    (["config", "schema", "-o", "{dir}"], "-o"),
+    (["config", "schema", "-o", "{file}/x.json"], "-o"),
+    (["log", "recover", "{log}", "-o", "{file}/x.mcap"], "-o"),
+    (["log", "export", "{log}", "--csv", "{file}/sub"], "--csv"),
+    (["report", "{log}", "--out", "{file}/sub"], "--out"),
+    ([*IDENTIFY, "--duration", "1", "--out", "{dir}"], "--out"),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"), UNWRITABLE, ids=[" ".join(a[:2]) + " " + a[-1] for a, _ in UNWRITABLE]
+)
+def test_an_output_path_that_cannot_be_written_is_a_config_error(
+    tmp_path, capsys, short_log, argv, option
+) -> None:
+    """A folder where a file goes, or a file where a folder of the path goes: status 2, one
+    line naming the option (issue 13 defect 3: IsADirectoryError and
+    NotADirectoryError ended these with status 1), the file in the way untouched."""
+    from hil.cli import main
+
+    (tmp_path / "a_file").write_text("in the way")
+    (tmp_path / "a_dir").mkdir()
+    names = {
+        "dir": str(tmp_path / "a_dir"),
+        "file": str(tmp_path / "a_file"),
+        "log": str(short_log),
+    }
+    args = [a.format(**names) for a in argv]
+    capsys.readouterr()
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.count("\n") == 1 and f"config error: {option} = " in err, err
+    assert "cannot be written" in err and "Traceback" not in err, err  # the path: cut at 80
+    assert (tmp_path / "a_file").read_text() == "in the way"
+    assert list((tmp_path / "a_dir").iterdir()) == []

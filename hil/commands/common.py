@@ -19,6 +19,18 @@ EXIT_CONFIG = 2
 EXIT_NOT_AVAILABLE = 3
 
 
+@contextlib.contextmanager
+def writing_to(option: str, path: object):
+    """Around the writes to a path the user named: an OSError there (a folder, a file in the
+    path, no permission, a read-only mount, a name too long) is a config error naming the
+    option (status 2), not an internal error (status 1; issue 13)."""
+    try:
+        yield
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ConfigError(option, str(path), f"cannot be written: {why}") from None
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The python-can bus options, as the rig package defines them (one definition)."""
     from drivers.bus import add_bus_arguments as add

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from hil.commands.common import EXIT_CONFIG
+from hil.commands.common import EXIT_CONFIG, writing_to
 from hil.config import CONFIG_DIR, SCHEMA_VERSION, ExperimentConfig, config_to_dict, load_config
 from hil.schema import ConfigError, reference_rows
 
@@ -179,7 +179,8 @@ def config_json_schema() -> dict:
 def run_schema(args: argparse.Namespace) -> int:
     text = json.dumps(config_json_schema(), indent=2) + "\n"
     if args.output:
-        Path(args.output).write_text(text, encoding="utf-8")
+        with writing_to("-o", args.output):
+            Path(args.output).write_text(text, encoding="utf-8")
     else:
         print(text, end="")
     return 0

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from drivers.protocol import DEFAULT_ID_BASE, Protocol
+from hil.commands.common import writing_to
 from hil.schema import ConfigError
 
 HELP = "write the rig DBC for another node id or id base"
@@ -42,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--node/--base", f"{args.node}/{args.base:#x}", str(exc)) from None
     text = proto.dbc_string()
     if args.output:
-        Path(args.output).write_text(text, encoding="utf-8")
+        with writing_to("-o", args.output):
+            Path(args.output).write_text(text, encoding="utf-8")
     else:
         print(text, end="")
     return 0

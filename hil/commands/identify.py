@@ -15,7 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.commands.common import Progress, add_common_arguments, checked_duration, finite, open_log
+from hil.commands.common import (
+    Progress,
+    add_common_arguments,
+    checked_duration,
+    finite,
+    open_log,
+    writing_to,
+)
 from hil.config import load_config
 from hil.schema import ConfigError
 
@@ -334,7 +341,8 @@ def run(args: argparse.Namespace) -> int:
         out["true"] = true_values(cfg)
     out["wall_s"] = time.perf_counter() - wall0
     if args.out and "first_order" in out:
-        Path(args.out).write_text(fragment(str(args.config), args.excite, out))
+        with writing_to("--out", args.out):
+            Path(args.out).write_text(fragment(str(args.config), args.excite, out))
         out["fragment"] = args.out
     _emit(out, args.json)
     if run_.result.state not in ("finished", "stopped"):

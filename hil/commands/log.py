@@ -8,6 +8,7 @@ import os
 from dataclasses import asdict
 from pathlib import Path
 
+from hil.commands.common import writing_to
 from hil.schema import ConfigError
 
 HELP = "MCAP log tools: info (channels, counts, duration, gaps), recover (a killed run's file), export (CSV)"
@@ -80,12 +81,13 @@ def run_recover(args: argparse.Namespace) -> int:
         raise ConfigError("-o", str(out), "is the same file as FILE (a link to it); choose another")
     if out.exists() and not args.force:
         raise ConfigError("-o", str(out), "exists; pass --force to overwrite")
-    try:
-        report = recover(src, out, overwrite=args.force)  # a temporary file, renamed when done
-    except FileExistsError:
-        raise ConfigError("-o", str(out), "exists; pass --force to overwrite") from None
-    except ValueError as exc:
-        raise ConfigError("FILE", args.file, str(exc)) from None
+    with writing_to("-o", out):  # the temporary file goes beside it, renamed when done
+        try:
+            report = recover(src, out, overwrite=args.force)
+        except FileExistsError:
+            raise ConfigError("-o", str(out), "exists; pass --force to overwrite") from None
+        except ValueError as exc:  # not an MCAP file
+            raise ConfigError("FILE", args.file, str(exc)) from None
     if args.json:
         d = asdict(report)
         d.pop("topics", None)
@@ -114,6 +116,8 @@ def run_export(args: argparse.Namespace) -> int:
     clash = existing(out, {t for t, _ in reader.channels().items()})
     if clash and not args.force:
         raise ConfigError("--csv", str(out), f"holds {clash[0].name}; pass --force to overwrite")
+    with writing_to("--csv", out):
+        out.mkdir(parents=True, exist_ok=True)
     try:
         paths = export_csv(reader, out, window)
     except ValueError as exc:

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from hil.commands.common import finite
+from hil.commands.common import finite, writing_to
 from hil.replay.window import add_window_arguments
 from hil.schema import ConfigError
 
@@ -140,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", str(out), "exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    with writing_to("--out", out):
+        out.mkdir(parents=True, exist_ok=True)
     rows, per_file = _rows(runs)
     figures, written = [], []
     for fig in build_figures(runs):
