@@ -445,11 +445,13 @@ def test_can_player_skips_and_counts_a_bad_frame_record(tmp_path: Path) -> None:
     assert [m.arbitration_id for m in reader] == [0x121, 0x131] and reader.skipped == 2
 
 
-@pytest.mark.parametrize("where", ["a_file", "a_file/sub", "/dev/null"])
+@pytest.mark.parametrize("where", ["a_file", "a_file/sub", "/dev/null", "n" * 300])
 def test_a_log_folder_that_cannot_be_a_folder_is_a_config_error(tmp_path: Path, where) -> None:
-    """A file (or /dev/null) where the log folder should be, or under its path: status 2
-    naming logging.dir, before the run starts (it was an internal FileExistsError, status 1).
-    A read-only mount takes the same path (tests/vcan/test_faults_vcan.py, as root in the VM)."""
+    """A file (or /dev/null) where the log folder should be, or under its path, or a name
+    longer than the file system's 255 bytes: status 2 naming logging.dir, before the run
+    starts (they were an internal FileExistsError or OSError, status 1). A read-only mount
+    is tested in tests/vcan/test_faults_vcan.py (as root in the VM); its rule in
+    create_log_file, in process, by the next test."""
     (tmp_path / "a_file").write_text("not a folder")
     target = where if where.startswith("/") else str(tmp_path / where)
     r = subprocess.run(
@@ -462,3 +464,17 @@ def test_a_log_folder_that_cannot_be_a_folder_is_a_config_error(tmp_path: Path, 
     assert r.returncode == 2, r.stderr
     assert "config error: logging.dir" in r.stderr and "Traceback" not in r.stderr
     assert (tmp_path / "a_file").read_text() == "not a folder"
+
+
+def test_creating_the_log_where_the_os_refuses_is_a_config_error(tmp_path: Path) -> None:
+    """create_log_file's own rule for the OSErrors that are neither FileExistsError nor
+    NotADirectoryError (read-only, permission, a name too long: ENAMETOOLONG here, as root
+    can write anywhere), without the free-space check that runs before it in `hil sim`."""
+    from hil.mcapio.sink import create_log_file
+    from hil.schema import ConfigError
+
+    for target in (tmp_path / ("n" * 300), tmp_path / ("n" * 300 + ".mcap")):
+        with pytest.raises(ConfigError) as e:
+            create_log_file(target, "run")
+        assert e.value.key_path == "logging.dir" and "File name too long" in str(e.value)
+    assert list(tmp_path.iterdir()) == []

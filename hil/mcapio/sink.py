@@ -786,10 +786,16 @@ def create_log_file(
             "logging.dir", str(target), "is not a folder (or a part of its path is not)"
         ) from None
     except OSError as exc:  # read-only, permission, a file where the folder should be
-        why = exc.strerror or type(exc).__name__
-        raise ConfigError(
-            "logging.dir", str(target), f"cannot create the log there: {why}"
-        ) from None
+        raise _unusable_log_dir(target, exc) from None
+
+
+def _unusable_log_dir(target: str | Path, exc: OSError) -> ValueError:
+    """The config error (status 2, naming logging.dir) for a log folder the OS refuses:
+    read-only, no permission, a file in its path, a name too long."""
+    from hil.schema import ConfigError
+
+    why = exc.strerror or type(exc).__name__
+    return ConfigError("logging.dir", str(target), f"cannot create the log there: {why}")
 
 
 def _create_exclusive(target: Path, run_name: str | None, rotated: bool, flags: int):
@@ -827,9 +833,12 @@ def check_free_space(
     need = expected_log_bytes(duration_s, period_s, frames)
     d = Path(directory)
     probe = d if d.suffix != ".mcap" else d.parent
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    free = shutil.disk_usage(probe).free
+    try:
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        free = shutil.disk_usage(probe).free
+    except OSError as exc:  # e.g. a name too long: stat refuses it as mkdir would
+        raise _unusable_log_dir(directory, exc) from None
     if free < need:
         raise ConfigError(
             "logging.dir",
