@@ -445,7 +445,11 @@ def test_can_player_skips_and_counts_a_bad_frame_record(tmp_path: Path) -> None:
     assert [m.arbitration_id for m in reader] == [0x121, 0x131] and reader.skipped == 2
 
 
-@pytest.mark.parametrize("where", ["a_file", "a_file/sub", "/dev/null", "n" * 300])
+@pytest.mark.parametrize(
+    "where",
+    ["a_file", "a_file/sub", "/dev/null", "n" * 300],
+    ids=["a_file", "a_file/sub", "/dev/null", "name_too_long"],
+)
 def test_a_log_folder_that_cannot_be_a_folder_is_a_config_error(tmp_path: Path, where) -> None:
     """A file (or /dev/null) where the log folder should be, or under its path, or a name
     longer than the file system's 255 bytes: status 2 naming logging.dir, before the run
