@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.mcapio import is_complete
+from hil.mcapio import is_complete, read_records
+from hil.mcapio.topics import EVENTS
 from hil.mcapio.writer_proc import LOW_SPACE_BYTES
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -56,3 +57,6 @@ def test_a_nearly_full_disk_faults_the_run_with_its_log_complete(small_disk):
     assert s["state"] == "fault" and "nearly full" in s["reason"], s
     assert s["cycles"] <= 1000 + 1  # found at the first once-a-second check
     assert s["log_complete"] and is_complete(Path(s["log"]))
+    # the writer's own once-a-second check (one fstatvfs) warns in the log, apart from the FAULT
+    messages = [e["message"] for e in read_records(Path(s["log"]), EVENTS)]
+    assert sum("log disk nearly full" in m for m in messages) == 1, messages
