@@ -162,6 +162,30 @@ def test_one_corrupted_chunk_in_a_finished_log_is_skipped_and_reported(
     assert len(mcapio.read_records(out, "/hil/cycle")) == 360
 
 
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_one_corrupted_chunk_in_an_unfinished_log_is_skipped_and_the_walk_goes_on(
+    tmp_path: Path, compression: str
+) -> None:
+    """No summary to index (a killed run): the record walk meets the damaged chunk, its CRC
+    or decompression fails, and the six chunks after it are still read (issue 13: readers
+    stopped at the first bad chunk)."""
+    path = _chunked_log(tmp_path / "w.mcap", compression, finish=False)
+    off, n = _chunk_offsets(path)[3]  # the fourth of 10 chunks of 40: seq 120..159
+    data = bytearray(path.read_bytes())
+    mid = off + n // 2
+    data[mid : mid + 16] = bytes(b ^ 0xA5 for b in data[mid : mid + 16])
+    path.write_bytes(bytes(data))
+    assert not mcapio.is_complete(path)
+    report = mcapio.SalvageReport(str(path))
+    n = sum(1 for m in salvage(path, report) if type(m).__name__ == "Message")
+    assert n == 360 and report.chunks_bad == 1 and report.chunks_ok == 9
+    assert not report.indexed
+    assert [r["seq"] for r in mcapio.read_records(path, "/hil/cycle")] == [
+        *range(120),
+        *range(160, 400),
+    ]
+
+
 def test_a_bad_chunk_length_in_a_finished_log_uses_the_chunk_index(tmp_path: Path) -> None:
     path = _chunked_log(tmp_path / "l.mcap")
     off, _ = _chunk_offsets(path)[2]
@@ -299,8 +323,10 @@ def test_records_dropped_behind_a_stalled_writer_fail_the_run(tmp_path: Path) ->
 def test_killing_the_writer_mid_run_fails_the_run(tmp_path: Path, sig: signal.Signals) -> None:
     """The writer killed alone mid-run (SIGTERM: it finishes the file after its 3 s grace and
     exits): records put after are lost, the loop sees the writer dead (checked once a
-    second) and FAULTs, and `hil sim` says so and exits 1."""
-    proc = _start_sim(tmp_path, 40.0)
+    second) and FAULTs, and `hil sim` says so and exits 1. The run is long enough to outlast
+    the grace: hil sim runs ~10x real time here, so 40 s of run time (~4 s of wall time)
+    ended inside the grace in 5 of 8 runs at load 1, the log complete, nothing lost, status 0."""
+    proc = _start_sim(tmp_path, 400.0)  # the FAULT ends it ~1 s after the writer exits
     writer = _writer_of(proc, tmp_path / "logs")
     os.kill(writer, sig)  # the writer sets SIGTERM's disposition itself (finish, then exit)
     out, err = proc.communicate(timeout=180)
@@ -419,11 +445,17 @@ def test_can_player_skips_and_counts_a_bad_frame_record(tmp_path: Path) -> None:
     assert [m.arbitration_id for m in reader] == [0x121, 0x131] and reader.skipped == 2
 
 
-@pytest.mark.parametrize("where", ["a_file", "a_file/sub", "/dev/null"])
+@pytest.mark.parametrize(
+    "where",
+    ["a_file", "a_file/sub", "/dev/null", "n" * 300],
+    ids=["a_file", "a_file/sub", "/dev/null", "name_too_long"],
+)
 def test_a_log_folder_that_cannot_be_a_folder_is_a_config_error(tmp_path: Path, where) -> None:
-    """A file (or /dev/null) where the log folder should be, or under its path: status 2
-    naming logging.dir, before the run starts (it was an internal FileExistsError, status 1).
-    A read-only mount takes the same path (tests/vcan/test_faults_vcan.py, as root in the VM)."""
+    """A file (or /dev/null) where the log folder should be, or under its path, or a name
+    longer than the file system's 255 bytes: status 2 naming logging.dir, before the run
+    starts (they were an internal FileExistsError or OSError, status 1). A read-only mount
+    is tested in tests/vcan/test_faults_vcan.py (as root in the VM); its rule in
+    create_log_file, in process, by the next test."""
     (tmp_path / "a_file").write_text("not a folder")
     target = where if where.startswith("/") else str(tmp_path / where)
     r = subprocess.run(
@@ -436,3 +468,17 @@ def test_a_log_folder_that_cannot_be_a_folder_is_a_config_error(tmp_path: Path, 
     assert r.returncode == 2, r.stderr
     assert "config error: logging.dir" in r.stderr and "Traceback" not in r.stderr
     assert (tmp_path / "a_file").read_text() == "not a folder"
+
+
+def test_creating_the_log_where_the_os_refuses_is_a_config_error(tmp_path: Path) -> None:
+    """create_log_file's own rule for the OSErrors that are neither FileExistsError nor
+    NotADirectoryError (read-only, permission, a name too long: ENAMETOOLONG here, as root
+    can write anywhere), without the free-space check that runs before it in `hil sim`."""
+    from hil.mcapio.sink import create_log_file
+    from hil.schema import ConfigError
+
+    for target in (tmp_path / ("n" * 300), tmp_path / ("n" * 300 + ".mcap")):
+        with pytest.raises(ConfigError) as e:
+            create_log_file(target, "run")
+        assert e.value.key_path == "logging.dir" and "File name too long" in str(e.value)
+    assert list(tmp_path.iterdir()) == []
