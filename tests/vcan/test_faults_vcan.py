@@ -624,7 +624,9 @@ def test_second_master_sync_is_detected_and_faults(bench) -> None:
     first_seq = int.from_bytes(bytes(first["data"][:2]), "little")
     assert f"seq {first_seq}" in f["st"]["cause"], (f["st"]["cause"], first_seq)
     assert bench.status()["stats"]["foreign_sync"] - before == len(injected)
-    onset = unwrap_cycle(first["t_ns"], f["cyc"])  # the cycle running when it came
+    # the cycle running when it came, from the whole log: the relay may send it between the
+    # window's start and the window's first SYNC (seen: 47 ms before it)
+    onset = unwrap_cycle(first["t_ns"], list(LogReader(bench.log()).records(CYCLE)))
     ran = len([c for c in f["cyc"] if onset < c["seq"] <= f["fault"]])  # not seq jumps
     assert f["zero"] == f["fault"] and ran <= 1, (f["zero"], f["fault"], onset)
     events = events_between(bench.log(), f["onset"])
