@@ -675,7 +675,13 @@ def test_emulator_hung_faults_on_missing_encoders_and_its_watchdog_zeroes_on_res
     (its input to 0) before it serves the queued frames."""
     emu = bench.emu
     t_stop = time.monotonic()
-    f = fault_case(bench, [], ("ENCODER",), act=lambda: emu.send_signal(signal.SIGSTOP))
+    stopped_ns: list[int] = []
+
+    def stop() -> None:
+        stopped_ns.append(time.monotonic_ns())
+        emu.send_signal(signal.SIGSTOP)
+
+    f = fault_case(bench, [], ("ENCODER",), act=stop)
     time.sleep(max(0.0, t_stop + 1.5 * WATCHDOG_S - time.monotonic()))  # its watchdog expires
     t_cont = time.monotonic_ns()
     emu.send_signal(signal.SIGCONT)
@@ -683,7 +689,14 @@ def test_emulator_hung_faults_on_missing_encoders_and_its_watchdog_zeroes_on_res
     acts = bench.actions(t_cont)
     emcy = of(acts, "tap", "b2a", EMCY)
     assert emcy, "the emulator did not trip on resume"
-    assert not [a for a in of(acts, "tap", "b2a", ENCODER) if a["data"][7] & 1]
+    # An answer made before the stop may go out after SIGCONT (the stop can land between the
+    # answer and its send): it answers a SYNC the daemon sent before the stop. Every answer
+    # to a SYNC that waited out the stop must say the input is off.
+    cycles = list(LogReader(bench.log()).records(CYCLE))
+    sync_ns = {c["seq"]: c["t_sync_ns"] for c in cycles}
+    enabled = [a for a in of(acts, "tap", "b2a", ENCODER) if a["data"][7] & 1]
+    late = [a for a in enabled if sync_ns.get(encoder_seq(a, cycles), 0) >= stopped_ns[0]]
+    assert len(enabled) <= 1 and not late, (enabled, stopped_ns)
     first_missing = next(c["seq"] for c in f["cyc"] if c["encoder_missing"])
     row(
         "emulator hung (SIGSTOP)",
