@@ -5,7 +5,7 @@
 #           host's root file system (virtme-ng), bring vcan0 up and run the same pytest inside.
 # The pytest exit status is this script's exit status, on both paths.
 # No vcan and no way to get it (no root): fail loudly, unless HIL_ALLOW_NO_VCAN=1.
-# Usage: scripts/vcan_suite.sh [pytest args]   (default: tests/vcan)
+# Usage: scripts/vcan_suite.sh [pytest args]   (default: --durations=15 tests/vcan)
 # The fault suite (tests/vcan/test_faults_vcan.py) runs unless HIL_VCAN_FAULTS=0. The VM is killed
 # after HIL_VM_TIMEOUT_S (3600 s): a hang guard, not a budget (a loaded host slows the VM 2-3x).
 set -uo pipefail
@@ -13,7 +13,7 @@ cd "$(dirname "$0")/.."
 ROOT=$(pwd)
 PYTEST="$ROOT/.venv/bin/pytest"
 ARGS=("$@")
-[ ${#ARGS[@]} -eq 0 ] && ARGS=(tests/vcan)
+[ ${#ARGS[@]} -eq 0 ] && ARGS=(--durations=15 tests/vcan)  # the slowest 15: where the VM time went
 START=$(date +%s)
 
 native_vcan() {
