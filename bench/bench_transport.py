@@ -24,10 +24,13 @@ SIM_S = 1.0
 
 def _virtual_pair() -> tuple[can.BusABC, can.BusABC]:
     channel = f"bench-{uuid.uuid4().hex}"
-    return (
+    pair = (
         can.Bus(interface="virtual", channel=channel),
         can.Bus(interface="virtual", channel=channel),
     )
+    for bus in pair:  # the in-process rig asks its bus how many frames wait (InProcessBus)
+        bus.pending = bus.queue.qsize
+    return pair
 
 
 def _round_trip(pair):
