@@ -72,7 +72,12 @@ GROUPS = (
     Group(
         "cycle",
         ("hil/daemon/cycle.py",),
-        ("tests/test_supervisor.py", "tests/test_mutants_cycle.py"),
+        (
+            "tests/test_supervisor.py",
+            "tests/test_supervisor_states.py",
+            "tests/test_arm_latched_heartbeat.py",
+            "tests/test_mutants_cycle.py",
+        ),
     ),
     Group(
         "control",
