@@ -280,7 +280,6 @@ class Supervisor:
 
     def estop(self, who: str = "operator") -> str:
         """FAULT from any state: mode 0 in the next command."""
-        self._arm_pending = False
         self._enter(State.FAULT, f"emergency stop by {who}", self._pending)
         return "fault (emergency stop)"
 
@@ -538,6 +537,8 @@ class Supervisor:
             self.state = state
             if state is State.FAULT:
                 self.fault_reason = why
+                # an arm waiting for the rig ends here: after reset, arm again (docs/daemon.md)
+                self._arm_pending = False
 
 
 def _rig_fault(status: int) -> str | None:
