@@ -406,3 +406,80 @@ def test_either_input_not_finite_holds_the_command() -> None:
         assert out.fault is True and out.u == u
     out = c.step(1.0, 0.0)
     assert out.fault is False and out.u != u
+
+
+# ---- 2026-12-25: survivors of the full control run (design.py) ----
+
+
+def test_designs_out_of_floating_point_range_are_refused_with_what_overflowed() -> None:
+    """Each design's _check_finite: the design named, the values that are not finite, and
+    "inputs out of range" (a DesignError, which `hil design` reports with status 2)."""
+    cases = [
+        (lambda: cdm_pid(1.0, 1.0, 1e308, 1e308), "CDM gains", "(kp = inf)"),
+        (lambda: kessler_pi(1e-160, 1e-150), "Kessler PI", "(ki = inf)"),  # Ti = 2e-310 > 0
+        # M = k/sqrt(1-k^2)/|P| overflows: Ki = -M sin(phi)/(...) = inf, Kp = M cos(phi) - Ki (...)
+        # = inf - inf = nan
+        (lambda: dulf_gains(1e-308, 0.06, 3.0, 0.99, 0.95), "FO-PI gains", "(kp = nan, ki = inf)"),
+    ]
+    with np.errstate(all="ignore"):
+        for make, what, shown in cases:
+            with pytest.raises(DesignError) as err:
+                make()
+            assert (
+                str(err.value)
+                == f"{what} not finite in floating point {shown}: inputs out of range"
+            )
+
+
+@pytest.mark.parametrize("kind", ["crone1", "oustaloup"])
+def test_an_approximant_out_of_range_names_its_band_order_and_coefficients(kind) -> None:
+    # w = 1e160 rad/s: the band [1e159, 1e161]; the denominator's constant term is the
+    # product of the poles, ~1e320: beyond the largest double
+    with np.errstate(all="ignore"), pytest.raises(DesignError) as err:
+        design_fopi(1.0, 0.06025, 1e160, 0.99, 0.95, approx_kind=kind)
+    text = str(err.value)
+    head = (
+        f"{kind} approximant over [1e+159, 1e+161] rad/s (order 2) not finite in floating point ("
+    )
+    assert text.startswith(head) and text.endswith("): inputs out of range")
+    assert "num[1] = inf" in text and "den[2] = inf" in text
+    # a band near zero: num and den underflow to 0 and their ratio, the DC gain, is 0/0
+    with np.errstate(all="ignore"), pytest.raises(DesignError) as err:
+        design_fopi(K, TAU, 3.0, 0.95, 0.95, approx_kind=kind, band=(1e-200, 1e-199))
+    assert str(err.value) == (
+        "the approximant's DC gain not finite in floating point (dc_gain = nan): "
+        "inputs out of range"
+    )
+
+
+def test_kessler_ti_out_of_range_and_a_small_ti_closed_form() -> None:
+    for gain, tau, ti in ((1e-200, 1e-200, "0.0"), (1e200, 1e200, "inf")):
+        with np.errstate(all="ignore"), pytest.raises(DesignError) as err:
+            kessler_pi(gain, tau)
+        assert str(err.value) == (
+            f"Ti = 2 K T = {ti} is out of floating-point range (K = {gain}, T = {tau})"
+        )
+    # Ti = 0.2 s < 1 is fine. L = 1/(2 T s (T s + 1)): |L| = 1 at x = (wT)^2 with
+    # 4 x^2 + 4 x - 1 = 0, x = (sqrt 2 - 1)/2; phase margin 90 deg - atan(wT)
+    d = kessler_pi(1.0, 0.1)
+    wt = math.sqrt((math.sqrt(2.0) - 1.0) / 2.0)
+    assert d["ti"] == 0.2 and math.isclose(d["ki"], 5.0)
+    assert math.isclose(d["gain_crossover_rad_s"], wt / 0.1, rel_tol=1e-9)
+    assert math.isclose(d["phase_margin_deg"], 90.0 - math.degrees(math.atan(wt)), rel_tol=1e-9)
+
+
+def test_alpha_zero_is_refused_even_where_alpha_min_rounds_to_zero() -> None:
+    # w T = 6e298: atan rounds to pi/2, so alpha_min = 0.0 and only alpha > 0 refuses 0
+    with pytest.raises(DesignError) as err:
+        dulf_gains(K, 0.06, 1e300, 0.0, 0.9)
+    assert str(err.value).startswith("alpha = 0.0 cannot reach angle(C P) = -90 deg")
+
+
+def test_margins_of_a_crossover_above_4000_rad_s_and_a_phase_beyond_two_turns() -> None:
+    # L = w0/(j w) e^(-j w T): crossover w0, phase margin 90 deg - w0 T (closed form)
+    m = loop_margins(lambda w: 1e5 / (1j * w))
+    assert math.isclose(m.gain_crossover_rad_s, 1e5, rel_tol=1e-9)
+    assert math.isclose(m.phase_margin_deg, 90.0, abs_tol=1e-9)
+    m = loop_margins(lambda w: 1.0 / (1j * w) * np.exp(-1j * w * 10.0))  # -573 deg of delay
+    assert math.isclose(m.gain_crossover_rad_s, 1.0, rel_tol=1e-9)
+    assert math.isclose(m.phase_margin_deg, 90.0 - math.degrees(10.0), abs_tol=1e-6)
