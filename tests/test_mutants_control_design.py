@@ -483,3 +483,60 @@ def test_margins_of_a_crossover_above_4000_rad_s_and_a_phase_beyond_two_turns() 
     m = loop_margins(lambda w: 1.0 / (1j * w) * np.exp(-1j * w * 10.0))  # -573 deg of delay
     assert math.isclose(m.gain_crossover_rad_s, 1.0, rel_tol=1e-9)
     assert math.isclose(m.phase_margin_deg, 90.0 - math.degrees(10.0), abs_tol=1e-6)
+
+
+# ---- 2026-12-25: survivors of the full control run (approx.py, fopi.py) ----
+
+
+def test_a_primed_filter_of_three_sections_keeps_each_sections_state() -> None:
+    """prime() sets section i's two states; step() must read section i's (with three
+    sections a wrong index order gives the second section the third's states)."""
+    sos = np.array(
+        [
+            [0.5, 0.2, 0.1, 1.0, -0.6, 0.1],
+            [1.0, -0.3, 0.05, 1.0, 0.2, 0.05],
+            [0.3, 0.3, 0.0, 1.0, -0.9, 0.0],
+        ]
+    )
+    dc = np.prod([(s[0] + s[1] + s[2]) / (s[3] + s[4] + s[5]) for s in sos])
+    f = approx.SosFilter(sos)
+    f.prime(2.0)
+    assert [f.step(2.0) for _ in range(4)] == pytest.approx([2.0 * dc] * 4, rel=1e-12)
+
+
+def test_fir_grid_is_the_band_grid_and_eight_points_per_ripple() -> None:
+    from hil.control.fopi import fir_grid
+
+    h, T, band = np.ones(50), 1e-3, (0.3, 400.0)
+    step = 2 * math.pi / (50 * T) / 8  # a ripple period 2 pi / (N T), 8 points in each
+    want = np.r_[np.geomspace(0.3, 400.0, 17), np.arange(0.3, 400.0, step)]
+    assert np.array_equal(fir_grid(h, band, T, 17), want)
+
+
+def _lorentz(w, w0: float, height: float, width: float):
+    return height / (1.0 + ((np.asarray(w) - w0) / width) ** 2)
+
+
+def test_peak_error_finds_peaks_between_the_grid_points() -> None:
+    """A response whose error against (jw)^0 = 1 is known in closed form: magnitude error
+    (dB) a broad bump of 1 dB plus a narrow spike of 3 dB at 1.2345 rad/s that no grid point
+    sees; phase error a narrow spike of 7 deg at 1.789 rad/s. Refinement must find 3 dB and
+    7 deg (the grid alone sees about 1 dB and 0 deg)."""
+    from hil.control.fopi import peak_error
+
+    def resp(w):
+        db = _lorentz(w, 1.5, 1.0, 0.3) + _lorentz(w, 1.2345, 3.0, 0.002)
+        deg = _lorentz(w, 1.789, 7.0, 0.002)
+        return 10.0 ** (db / 20.0) * np.exp(1j * np.radians(deg))
+
+    band, grid = (1.0, 2.0), np.geomspace(1.0, 2.0, 21)
+    coarse = approx.approximation_error(0.0, resp(grid), grid, 1.0)
+    assert coarse.max_mag_db < 1.5 and coarse.max_phase_deg < 1.0
+    e = peak_error(0.0, resp, band, grid, 1.0)
+    # the true maximum by brute force on a grid of 1e-7 rad/s around the spike (the bump
+    # under it moves it slightly off 1.2345)
+    fine = np.linspace(1.2345 - 0.01, 1.2345 + 0.01, 200_001)
+    top = float(np.max(_lorentz(fine, 1.5, 1.0, 0.3) + _lorentz(fine, 1.2345, 3.0, 0.002)))
+    assert e.max_mag_db == pytest.approx(top, abs=1e-7)
+    assert e.max_phase_deg == pytest.approx(7.0, abs=1e-7)
+    assert e.band_rad_s == band and e.dc_gain == 1.0
