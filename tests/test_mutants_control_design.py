@@ -540,3 +540,18 @@ def test_peak_error_finds_peaks_between_the_grid_points() -> None:
     assert e.max_mag_db == pytest.approx(top, abs=1e-7)
     assert e.max_phase_deg == pytest.approx(7.0, abs=1e-7)
     assert e.band_rad_s == band and e.dc_gain == 1.0
+
+
+def test_margins_of_a_loop_above_one_only_in_a_narrow_band() -> None:
+    """L = g wn^2 / (s^2 + 2 z wn s + wn^2), g = 0.05, z = 0.001: |L| > 1 only within
+    about 2.5 % of wn = 10 rad/s (a grid of 50 points over 1e-4..1e6 steps by 60 %). With
+    x = (w/wn)^2, |L| = 1 where x^2 - (2 - 4 z^2) x + 1 - g^2 = 0: the highest crossing is
+    the larger root; the phase there is -atan2(2 z u, 1 - x), u = sqrt(x)."""
+    g, z, wn = 0.05, 0.001, 10.0
+    m = loop_margins(lambda w: g * wn**2 / ((1j * w) ** 2 + 2 * z * wn * 1j * w + wn**2))
+    b = 2.0 - 4.0 * z * z
+    x = b / 2 + math.sqrt(b * b / 4 - (1.0 - g * g))
+    u = math.sqrt(x)
+    assert math.isclose(m.gain_crossover_rad_s, wn * u, rel_tol=1e-9)
+    pm = 180.0 - math.degrees(math.atan2(2 * z * u, 1.0 - x))
+    assert math.isclose(m.phase_margin_deg, pm, abs_tol=1e-6)
