@@ -555,3 +555,18 @@ def test_margins_of_a_loop_above_one_only_in_a_narrow_band() -> None:
     assert math.isclose(m.gain_crossover_rad_s, wn * u, rel_tol=1e-9)
     pm = 180.0 - math.degrees(math.atan2(2 * z * u, 1.0 - x))
     assert math.isclose(m.phase_margin_deg, pm, abs_tol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "zeros,poles",
+    [
+        ([-1.0], [-2.0, -3.0]),  # not biproper
+        ([-1.0 + 1.0j, -1.0 - 1.0j], [-2.0, -3.0]),  # complex zeros only
+        ([-1.0, -4.0], [-2.0 + 1.0j, -2.0 - 1.0j]),  # complex poles only
+    ],
+)
+def test_zoh_refuses_what_it_cannot_discretise_each_case_alone(zeros, poles) -> None:
+    g = approx.Zpk(np.array(zeros), np.array(poles), 1.0)
+    with pytest.raises(ValueError) as err:
+        approx.discretise(g, 1e-3, "zoh")
+    assert str(err.value) == "ZOH here handles biproper approximants with real zeros and poles"
