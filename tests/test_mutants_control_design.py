@@ -406,3 +406,167 @@ def test_either_input_not_finite_holds_the_command() -> None:
         assert out.fault is True and out.u == u
     out = c.step(1.0, 0.0)
     assert out.fault is False and out.u != u
+
+
+# ---- 2026-12-25: survivors of the full control run (design.py) ----
+
+
+def test_designs_out_of_floating_point_range_are_refused_with_what_overflowed() -> None:
+    """Each design's _check_finite: the design named, the values that are not finite, and
+    "inputs out of range" (a DesignError, which `hil design` reports with status 2)."""
+    cases = [
+        (lambda: cdm_pid(1.0, 1.0, 1e308, 1e308), "CDM gains", "(kp = inf)"),
+        (lambda: kessler_pi(1e-160, 1e-150), "Kessler PI", "(ki = inf)"),  # Ti = 2e-310 > 0
+        # M = k/sqrt(1-k^2)/|P| overflows: Ki = -M sin(phi)/(...) = inf, Kp = M cos(phi) - Ki (...)
+        # = inf - inf = nan
+        (lambda: dulf_gains(1e-308, 0.06, 3.0, 0.99, 0.95), "FO-PI gains", "(kp = nan, ki = inf)"),
+    ]
+    with np.errstate(all="ignore"):
+        for make, what, shown in cases:
+            with pytest.raises(DesignError) as err:
+                make()
+            assert (
+                str(err.value)
+                == f"{what} not finite in floating point {shown}: inputs out of range"
+            )
+
+
+@pytest.mark.parametrize("kind", ["crone1", "oustaloup"])
+def test_an_approximant_out_of_range_names_its_band_order_and_coefficients(kind) -> None:
+    # w = 1e160 rad/s: the band [1e159, 1e161]; the denominator's constant term is the
+    # product of the poles, ~1e320: beyond the largest double
+    with np.errstate(all="ignore"), pytest.raises(DesignError) as err:
+        design_fopi(1.0, 0.06025, 1e160, 0.99, 0.95, approx_kind=kind)
+    text = str(err.value)
+    head = (
+        f"{kind} approximant over [1e+159, 1e+161] rad/s (order 2) not finite in floating point ("
+    )
+    assert text.startswith(head) and text.endswith("): inputs out of range")
+    assert "num[1] = inf" in text and "den[2] = inf" in text
+    # a band near zero: num and den underflow to 0 and their ratio, the DC gain, is 0/0
+    with np.errstate(all="ignore"), pytest.raises(DesignError) as err:
+        design_fopi(K, TAU, 3.0, 0.95, 0.95, approx_kind=kind, band=(1e-200, 1e-199))
+    assert str(err.value) == (
+        "the approximant's DC gain not finite in floating point (dc_gain = nan): "
+        "inputs out of range"
+    )
+
+
+def test_kessler_ti_out_of_range_and_a_small_ti_closed_form() -> None:
+    for gain, tau, ti in ((1e-200, 1e-200, "0.0"), (1e200, 1e200, "inf")):
+        with np.errstate(all="ignore"), pytest.raises(DesignError) as err:
+            kessler_pi(gain, tau)
+        assert str(err.value) == (
+            f"Ti = 2 K T = {ti} is out of floating-point range (K = {gain}, T = {tau})"
+        )
+    # Ti = 0.2 s < 1 is fine. L = 1/(2 T s (T s + 1)): |L| = 1 at x = (wT)^2 with
+    # 4 x^2 + 4 x - 1 = 0, x = (sqrt 2 - 1)/2; phase margin 90 deg - atan(wT)
+    d = kessler_pi(1.0, 0.1)
+    wt = math.sqrt((math.sqrt(2.0) - 1.0) / 2.0)
+    assert d["ti"] == 0.2 and math.isclose(d["ki"], 5.0)
+    assert math.isclose(d["gain_crossover_rad_s"], wt / 0.1, rel_tol=1e-9)
+    assert math.isclose(d["phase_margin_deg"], 90.0 - math.degrees(math.atan(wt)), rel_tol=1e-9)
+
+
+def test_alpha_zero_is_refused_even_where_alpha_min_rounds_to_zero() -> None:
+    # w T = 6e298: atan rounds to pi/2, so alpha_min = 0.0 and only alpha > 0 refuses 0
+    with pytest.raises(DesignError) as err:
+        dulf_gains(K, 0.06, 1e300, 0.0, 0.9)
+    assert str(err.value).startswith("alpha = 0.0 cannot reach angle(C P) = -90 deg")
+
+
+def test_margins_of_a_crossover_above_4000_rad_s_and_a_phase_beyond_two_turns() -> None:
+    # L = w0/(j w) e^(-j w T): crossover w0, phase margin 90 deg - w0 T (closed form)
+    m = loop_margins(lambda w: 1e5 / (1j * w))
+    assert math.isclose(m.gain_crossover_rad_s, 1e5, rel_tol=1e-9)
+    assert math.isclose(m.phase_margin_deg, 90.0, abs_tol=1e-9)
+    m = loop_margins(lambda w: 1.0 / (1j * w) * np.exp(-1j * w * 10.0))  # -573 deg of delay
+    assert math.isclose(m.gain_crossover_rad_s, 1.0, rel_tol=1e-9)
+    assert math.isclose(m.phase_margin_deg, 90.0 - math.degrees(10.0), abs_tol=1e-6)
+
+
+# ---- 2026-12-25: survivors of the full control run (approx.py, fopi.py) ----
+
+
+def test_a_primed_filter_of_three_sections_keeps_each_sections_state() -> None:
+    """prime() sets section i's two states; step() must read section i's (with three
+    sections a wrong index order gives the second section the third's states)."""
+    sos = np.array(
+        [
+            [0.5, 0.2, 0.1, 1.0, -0.6, 0.1],
+            [1.0, -0.3, 0.05, 1.0, 0.2, 0.05],
+            [0.3, 0.3, 0.0, 1.0, -0.9, 0.0],
+        ]
+    )
+    dc = np.prod([(s[0] + s[1] + s[2]) / (s[3] + s[4] + s[5]) for s in sos])
+    f = approx.SosFilter(sos)
+    f.prime(2.0)
+    assert [f.step(2.0) for _ in range(4)] == pytest.approx([2.0 * dc] * 4, rel=1e-12)
+
+
+def test_fir_grid_is_the_band_grid_and_eight_points_per_ripple() -> None:
+    from hil.control.fopi import fir_grid
+
+    h, T, band = np.ones(50), 1e-3, (0.3, 400.0)
+    step = 2 * math.pi / (50 * T) / 8  # a ripple period 2 pi / (N T), 8 points in each
+    want = np.r_[np.geomspace(0.3, 400.0, 17), np.arange(0.3, 400.0, step)]
+    assert np.array_equal(fir_grid(h, band, T, 17), want)
+
+
+def _lorentz(w, w0: float, height: float, width: float):
+    return height / (1.0 + ((np.asarray(w) - w0) / width) ** 2)
+
+
+def test_peak_error_finds_peaks_between_the_grid_points() -> None:
+    """A response whose error against (jw)^0 = 1 is known in closed form: magnitude error
+    (dB) a broad bump of 1 dB plus a narrow spike of 3 dB at 1.2345 rad/s that no grid point
+    sees; phase error a narrow spike of 7 deg at 1.789 rad/s. Refinement must find 3 dB and
+    7 deg (the grid alone sees about 1 dB and 0 deg)."""
+    from hil.control.fopi import peak_error
+
+    def resp(w):
+        db = _lorentz(w, 1.5, 1.0, 0.3) + _lorentz(w, 1.2345, 3.0, 0.002)
+        deg = _lorentz(w, 1.789, 7.0, 0.002)
+        return 10.0 ** (db / 20.0) * np.exp(1j * np.radians(deg))
+
+    band, grid = (1.0, 2.0), np.geomspace(1.0, 2.0, 21)
+    coarse = approx.approximation_error(0.0, resp(grid), grid, 1.0)
+    assert coarse.max_mag_db < 1.5 and coarse.max_phase_deg < 1.0
+    e = peak_error(0.0, resp, band, grid, 1.0)
+    # the true maximum by brute force on a grid of 1e-7 rad/s around the spike (the bump
+    # under it moves it slightly off 1.2345)
+    fine = np.linspace(1.2345 - 0.01, 1.2345 + 0.01, 200_001)
+    top = float(np.max(_lorentz(fine, 1.5, 1.0, 0.3) + _lorentz(fine, 1.2345, 3.0, 0.002)))
+    assert e.max_mag_db == pytest.approx(top, abs=1e-7)
+    assert e.max_phase_deg == pytest.approx(7.0, abs=1e-7)
+    assert e.band_rad_s == band and e.dc_gain == 1.0
+
+
+def test_margins_of_a_loop_above_one_only_in_a_narrow_band() -> None:
+    """L = g wn^2 / (s^2 + 2 z wn s + wn^2), g = 0.05, z = 0.001: |L| > 1 only within
+    about 2.5 % of wn = 10 rad/s (a grid of 50 points over 1e-4..1e6 steps by 60 %). With
+    x = (w/wn)^2, |L| = 1 where x^2 - (2 - 4 z^2) x + 1 - g^2 = 0: the highest crossing is
+    the larger root; the phase there is -atan2(2 z u, 1 - x), u = sqrt(x)."""
+    g, z, wn = 0.05, 0.001, 10.0
+    m = loop_margins(lambda w: g * wn**2 / ((1j * w) ** 2 + 2 * z * wn * 1j * w + wn**2))
+    b = 2.0 - 4.0 * z * z
+    x = b / 2 + math.sqrt(b * b / 4 - (1.0 - g * g))
+    u = math.sqrt(x)
+    assert math.isclose(m.gain_crossover_rad_s, wn * u, rel_tol=1e-9)
+    pm = 180.0 - math.degrees(math.atan2(2 * z * u, 1.0 - x))
+    assert math.isclose(m.phase_margin_deg, pm, abs_tol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "zeros,poles",
+    [
+        ([-1.0], [-2.0, -3.0]),  # not biproper
+        ([-1.0 + 1.0j, -1.0 - 1.0j], [-2.0, -3.0]),  # complex zeros only
+        ([-1.0, -4.0], [-2.0 + 1.0j, -2.0 - 1.0j]),  # complex poles only
+    ],
+)
+def test_zoh_refuses_what_it_cannot_discretise_each_case_alone(zeros, poles) -> None:
+    g = approx.Zpk(np.array(zeros), np.array(poles), 1.0)
+    with pytest.raises(ValueError) as err:
+        approx.discretise(g, 1e-3, "zoh")
+    assert str(err.value) == "ZOH here handles biproper approximants with real zeros and poles"
